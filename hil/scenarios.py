@@ -9,6 +9,7 @@ cross-section (elliptical, 3-10 m) and depth, and carry breakdown blocks.
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.errors import WorldError
 from hil.run_sim import simulate
+from hil.sensors.config import SensorSuiteConfig, radial_sonar_default
+from hil.simulator import SimulatorConfig
+from hil.world.graph import TunnelGraph
 from hil.world.grid_world import GridWorld
 from hil.world.network import Network, Passage
 from hil.world.primitives import Rock, Roughness, Section
@@ -119,30 +124,102 @@ def two_runs_world(seed: int) -> GridWorld:
     )
 
 
+def _path_length(graph: TunnelGraph, path: list[str]) -> float:
+    total = 0.0
+    for a, b in zip(path, path[1:], strict=False):
+        total += min(e.length_m for e in graph.edges if {e.a, e.b} == {a, b})
+    return total
+
+
+def two_runs_goals(graph: TunnelGraph, max_run_m: float = 800.0) -> tuple[str, str, float]:
+    """Where two runs from the tether should end so that they share a stretch and then
+    see different tunnels, as in the paper: ``(reference_goal, query_goal, shared_m)``,
+    the reference the longer. Chosen to make the shortest of the three parts (shared
+    stretch, reference branch, query branch) as long as possible, runs at most
+    ``max_run_m`` long; ties go to the first pair in node order, so the choice is
+    deterministic."""
+    tethers = [n.id for n in graph.nodes.values() if n.kind == "tether"]
+    if not tethers:
+        raise WorldError("the world has no tether node", field="graph")
+    tether = tethers[0]
+    ends = sorted(n for n in graph.nodes if n != tether and graph.degree(n) != 2)
+    paths = {}
+    for n in ends:
+        try:
+            path = graph.shortest_path(tether, n)
+        except WorldError:
+            continue
+        length = _path_length(graph, path)
+        if length <= max_run_m:
+            paths[n] = (path, length)
+    best: tuple[float, str, str, float] | None = None
+    for a, b in itertools.combinations(sorted(paths), 2):
+        pa, la = paths[a]
+        pb, lb = paths[b]
+        k = 0
+        while k < min(len(pa), len(pb)) and pa[k] == pb[k]:
+            k += 1
+        if k == min(len(pa), len(pb)):
+            continue  # one run contains the other: they never diverge
+        shared = _path_length(graph, pa[:k])
+        score = min(shared, la - shared, lb - shared)
+        if best is None or score > best[0]:
+            ref, qry = (a, b) if la >= lb else (b, a)
+            best = (score, ref, qry, shared)
+    if best is None or best[0] <= 0.0:
+        raise WorldError(
+            "no two routes from the tether share a stretch and then diverge", field="graph"
+        )
+    return best[1], best[2], best[3]
+
+
+def experiment_simulator_config() -> SimulatorConfig:
+    """The sensors of the two-runs experiment: the default suite with the profiling
+    sonar turning twice a second, so that at 0.4 m/s a radial profile (and a slide
+    image) comes every 0.2 m - about the paper's density (12 references within 1 m of
+    each query in the Wakulla data)."""
+    radial = radial_sonar_default().model_copy(update={"turn_period_s": 0.5})
+    return SimulatorConfig(sensors=SensorSuiteConfig(radial_sonar=radial))
+
+
+EXPERIMENT_CRUISE_MPS = 0.4
+
+
 def two_runs(
     out_dir: Path,
     *,
     seed: int = 0,
+    world: GridWorld | None = None,
     max_sim_time_s: float | None = None,
     progress: ProgressSink = NULL_PROGRESS,
 ) -> dict[str, dict[str, Any]]:
-    """Write ``reference.mcap`` and ``query.mcap`` into ``out_dir``."""
+    """Write ``reference.mcap`` and ``query.mcap`` into ``out_dir``: two runs through
+    the built-in forked cave (``world`` None) or through any world, between the goals of
+    :func:`two_runs_goals`."""
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InvalidInputError(
             f"cannot create the directory ({exc.strerror})", source=str(out_dir)
         ) from exc
-    world = two_runs_world(seed)
+    if world is None:
+        world = two_runs_world(seed)
+        goals = [("reference", "reference_end"), ("query", "query_end")]
+        shared = SHARED_M
+    else:
+        ref, qry, shared = two_runs_goals(world.graph)
+        goals = [("reference", ref), ("query", qry)]
     runs = {}
-    for k, (name, goal) in enumerate((("reference", "reference_end"), ("query", "query_end"))):
+    for k, (name, goal) in enumerate(goals):
         summary = simulate(
             world,
             out_dir / f"{name}.mcap",
             seed=seed * 2 + k,
             route=[goal],
+            config=experiment_simulator_config(),
+            cruise_mps=EXPERIMENT_CRUISE_MPS,
             max_sim_time_s=max_sim_time_s,
             progress=progress,
         )
-        runs[name] = summary.as_dict()
+        runs[name] = {**summary.as_dict(), "goal": goal, "shared_m": shared}
     return runs

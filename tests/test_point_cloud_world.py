@@ -8,7 +8,6 @@ mine's own graph.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Sequence
 from itertools import pairwise
 from pathlib import Path
@@ -30,6 +29,7 @@ from hil.world.point_cloud import (
     sparse_grid_from_dense,
     world_from_points,
 )
+from hil.world.scanner import scanner_points
 
 FloatArray = NDArray[np.float64]
 DATA = Path(__file__).resolve().parents[1] / "missions" / "data" / "mine_pcr"
@@ -170,49 +170,12 @@ def test_real_scan_graph_has_the_drifts_cross_cuts_stubs_and_one_loop(real: Grid
 # ----------------------------------------------------------- procedural mines
 
 
-def mine_wall_points(
-    spec: MineSpec, world: GridWorld, *, cell_m: float = 0.35, seed: int = 0
-) -> FloatArray:
-    """Wall points of a mine as a scanner would see them: rays cast in all directions
-    from points along its tunnels (every metre) and inside its stopes, then thinned to
-    one point per ``cell_m`` cell (about the density of the real scan), with 2 cm noise."""
-    rng = np.random.default_rng(seed)
-    origins = []
-    for e in world.graph.edges:
-        pl = e.polyline_world
-        for a, b in pairwise(pl):
-            n = max(2, int(np.linalg.norm(b - a)) + 1)
-            origins.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
-    for room in generate_mine_network(spec).rooms:
-        c, s = np.cos(room.yaw_rad), np.sin(room.yaw_rad)
-        u, v, w = np.meshgrid([-0.3, 0.0, 0.3], [-0.3, 0.3], [-0.25, 0.25], indexing="ij")
-        local = np.stack([u.ravel(), v.ravel(), w.ravel()], axis=1) * room.size_m
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        origins.append(room.centre + local @ rot.T)
-    o = np.concatenate(origins)
-    o = o[world.in_water(o)]
-    i = np.arange(200) + 0.5
-    zz = 1.0 - 2.0 * i / 200
-    phi = i * np.pi * (3.0 - np.sqrt(5.0))
-    dirs = np.stack([np.sqrt(1 - zz**2) * np.cos(phi), np.sqrt(1 - zz**2) * np.sin(phi), zz], 1)
-    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-    starts = np.repeat(o, len(dirs), axis=0)
-    rays = np.tile(dirs @ rot.T, (len(o), 1))
-    t = world.cast_rays(starts, rays, 40.0)
-    ok = np.isfinite(t) & (t > 0)
-    pts = starts[ok] + t[ok, None] * rays[ok] + rng.normal(scale=0.02, size=(int(ok.sum()), 3))
-    perm = rng.permutation(len(pts))
-    _, first = np.unique(np.floor(pts[perm] / cell_m).astype(np.int64), axis=0, return_index=True)
-    out: FloatArray = pts[perm[np.sort(first)]]
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 3, 7])
 def test_graph_extracted_from_a_sampled_mine_matches_its_ground_truth(seed: int) -> None:
     spec = MineSpec(seed=seed, target_length_m=300.0, resolution_m=0.25)
     truth = build_mine(spec)
-    points = mine_wall_points(spec, truth, seed=seed)
+    points = scanner_points(truth, generate_mine_network(spec).rooms, seed=seed)
     got = world_from_points(points, entry_world=truth.tether_world, resolution_m=0.25)
     cmp = compare_graphs(truth.graph, got.graph, tolerance_m=2.0)
     print(f"\nmine seed {seed}: {len(points)} points; {cmp.summary()}")
@@ -224,13 +187,11 @@ def test_graph_extracted_from_a_sampled_mine_matches_its_ground_truth(seed: int)
 
 
 @pytest.mark.slow
-def test_graph_extracted_from_a_sampled_cave_matches_its_ground_truth(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_graph_extracted_from_a_sampled_cave_matches_its_ground_truth() -> None:
     """Caves (wide meandering passages) over ten seeds: the junction, dead-end and loop
     counts are right on nine and the graph matches at 2 m (every junction within 2 m)
-    on five (on three before junctions were put on their through passage)."""
-    monkeypatch.setattr(sys.modules[__name__], "generate_mine_network", generate_cave_network)
+    on eight (on three before junctions were put on their through passage, on five
+    before the side passage's mouth was found from the walls)."""
     counts_right = within = 0
     for seed in range(10):
         spec = CaveSpec(
@@ -243,7 +204,7 @@ def test_graph_extracted_from_a_sampled_cave_matches_its_ground_truth(
             height_m=(2.5, 5),
         )
         truth = build_cave(spec)
-        points = mine_wall_points(spec, truth, seed=seed)  # type: ignore[arg-type]
+        points = scanner_points(truth, generate_cave_network(spec).rooms, seed=seed)
         got = world_from_points(points, entry_world=truth.tether_world, resolution_m=0.25)
         cmp = compare_graphs(truth.graph, got.graph, tolerance_m=2.0)
         print(f"\ncave seed {seed}: {cmp.summary()}")
@@ -254,7 +215,7 @@ def test_graph_extracted_from_a_sampled_cave_matches_its_ground_truth(
         )
         within += cmp.matches
     assert counts_right >= 9
-    assert within >= 5
+    assert within >= 8
 
 
 def _line_graph(points: Sequence[Sequence[float]], edges: list[tuple[int, int]]) -> TunnelGraph:

@@ -963,7 +963,7 @@ def _centre_line_graph(
         _simplify(G, margin)
         for node in list(G.pos):
             if G.degree(node) >= 3:
-                _refine_junction(G, node, margin)
+                _refine_junction(G, node, margin, grid)
         if not _merge_close(G, margin):
             break
     _place_tether(G, int(label[root_cell]), entry, margin)
@@ -1228,7 +1228,7 @@ def _axis(
         s1 = s0 + 0.5 * (s1 - s0)
 
 
-def _refine_junction(G: _Graph, n: int, margin: float) -> None:
+def _refine_junction(G: _Graph, n: int, margin: float, grid: SparseSdfGrid | None = None) -> None:
     """Move a junction to the least-squares meeting point of its tunnels' axes (a
     three-way one then onto its through passage, ``_on_through_passage``)."""
     x0 = G.pos[n]
@@ -1265,7 +1265,7 @@ def _refine_junction(G: _Graph, n: int, margin: float) -> None:
     lam = 0.05 * total
     x: FloatArray = np.linalg.solve(A + lam * np.eye(3), b + lam * x0).astype(np.float64)
     if len(legs) == 3 and G.degree(n) == 3:
-        x = _on_through_passage(legs, rho, x)
+        x = _on_through_passage(legs, rho, x, grid)
     if float(np.linalg.norm(x - x0)) > 3.0 * rho + margin:
         return
     G.pos[n] = x
@@ -1297,13 +1297,16 @@ def _line(pts: FloatArray) -> tuple[FloatArray, FloatArray, float]:
     return c, vt[0], rms
 
 
-def _on_through_passage(legs: list[FloatArray], rho: float, x: FloatArray) -> FloatArray:
+def _on_through_passage(
+    legs: list[FloatArray], rho: float, x: FloatArray, grid: SparseSdfGrid | None = None
+) -> FloatArray:
     """Move a three-way junction at ``x`` onto its through passage (the line through the
     two most nearly opposite legs, fitted close to the junction) where the side
     passage's centre line, fitted close to the junction and extended back, comes
     nearest. The long axes that placed ``x`` miss where a side passage that meanders (a
     cave's) leaves; one that runs straight (a mine's) keeps ``x``, as does a junction
     with no through passage or too shallow a crossing."""
+    legs = [_resampled(p, 0.5) for p in legs]
     arcs = [
         np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]) for p in legs
     ]
@@ -1317,7 +1320,9 @@ def _on_through_passage(legs: list[FloatArray], rho: float, x: FloatArray) -> Fl
     if any(len(w) < 3 for w in near):
         return x
     heads = []
-    for w in near:
+    for w in [window(i, rho + 2.0, rho + 10.0) for i in range(3)] if grid is not None else near:
+        if len(w) < 3:
+            return x
         _, d, _ = _line(w)
         heads.append(d if float(d @ (w[-1] - w[0])) >= 0 else -d)
     dot, i, j = min((float(heads[p] @ heads[q]), p, q) for p in range(3) for q in range(p + 1, 3))
@@ -1325,7 +1330,7 @@ def _on_through_passage(legs: list[FloatArray], rho: float, x: FloatArray) -> Fl
         return x  # no two legs make a through passage
     k = 3 - i - j
     far = window(k, 2.5 * rho, 6.5 * rho + 4.0)
-    if len(far) >= 3 and _line(far)[2] < 0.15:
+    if grid is None and len(far) >= 3 and _line(far)[2] < 0.15:
         return x  # a straight side passage: its long axis already placed x
     side = window(k, rho, rho + 6.0)
     if len(side) < 3:
@@ -1335,10 +1340,122 @@ def _on_through_passage(legs: list[FloatArray], rho: float, x: FloatArray) -> Fl
     cos = float(d @ d3)
     if 1.0 - cos * cos < 0.05:
         return x  # too shallow a crossing to place it along the passage
+    if float(d3 @ (side[-1] - side[0])) < 0:
+        d3 = -d3
+    if grid is not None:
+        found = _side_opening(grid, c, d, d3, float((x - c) @ d), rho)
+        if found is not None:
+            return found
     w0 = c - c3
     t = (cos * float(d3 @ w0) - float(d @ w0)) / (1.0 - cos * cos)
     on: FloatArray = c + t * d
     return on
+
+
+def _resampled(pts: FloatArray, step: float) -> FloatArray:
+    """A polyline with points every ``step`` along it (its ends kept)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    if s[-1] <= step:
+        return pts
+    q = np.append(np.arange(0.0, s[-1], step), s[-1])
+    out: FloatArray = np.stack([np.interp(q, s, pts[:, k]) for k in range(3)], axis=1)
+    return out
+
+
+def _side_opening(
+    grid: SparseSdfGrid, c: FloatArray, d: FloatArray, d3: FloatArray, t0: float, rho: float
+) -> FloatArray | None:
+    """Where the side passage (heading ``d3``) leaves the through passage (near the
+    line ``c + t d``, at ``t0``), found from the walls themselves: rays cast along
+    ``d3`` from the through passage's axis run far only across the side passage's
+    mouth, and the middle of that band is where the side passage's centre line,
+    carried straight back, crosses the axis. The axis is re-fitted to the middle
+    between the walls on either side of the mouth, and the mouth found again. None when
+    no clear mouth is found."""
+    reach = 2.0 * rho + 8.0
+    found: FloatArray | None = None
+    for _ in range(3):
+        band = _mouth(grid, c, d, d3, t0, rho, reach)
+        if band is None:
+            return found
+        ts, te = band
+        mid = c + 0.5 * (ts + te) * d
+        found = mid
+        stations = np.concatenate(
+            [np.arange(ts - 5.0, ts - 0.9, 0.5), np.arange(te + 1.0, te + 5.1, 0.5)]
+        )
+        centres = [_centre_across(grid, c + s * d, d, reach) for s in stations]
+        before = [q for q, s in zip(centres, stations, strict=True) if q is not None and s < ts]
+        after = [q for q, s in zip(centres, stations, strict=True) if q is not None and s > te]
+        if len(before) < 2 or len(after) < 2:
+            return found
+        c2, d2, _ = _line(np.array(before + after))
+        if float(d2 @ d) < 0:
+            d2 = -d2
+        if float(d2 @ d) < 0.9:
+            return found  # the walls do not make one straight passage here
+        found = c2 + float((mid - c2) @ d2) * d2
+        c, d, t0 = c2, d2, float((mid - c2) @ d2)
+    return found
+
+
+def _mouth(
+    grid: SparseSdfGrid,
+    c: FloatArray,
+    d: FloatArray,
+    d3: FloatArray,
+    t0: float,
+    rho: float,
+    reach: float,
+) -> tuple[float, float] | None:
+    """The stretch ``(t_start, t_end)`` of the line ``c + t d`` (in water, near ``t0``)
+    from which rays along ``d3`` run far: the side passage's mouth."""
+    h = grid.resolution_m
+    half = 2.0 * rho + 6.0
+    t = np.arange(t0 - half, t0 + half + 0.5 * h, h)
+    origins = c + t[:, None] * d
+    wet = grid.in_water(origins)
+    k0 = int(np.argmin(np.abs(t - t0)))
+    if not wet[k0]:
+        return None
+    lo, hi = k0, k0
+    while lo > 0 and wet[lo - 1]:
+        lo -= 1
+    while hi < len(t) - 1 and wet[hi + 1]:
+        hi += 1
+    t, origins = t[lo : hi + 1], origins[lo : hi + 1]
+    ranges = grid.cast_rays(origins, np.tile(d3, (len(t), 1)), reach)
+    ranges = np.where(np.isfinite(ranges), ranges, reach)
+    wall = float(np.percentile(ranges, 25))
+    far = ranges > min(0.8 * reach, 2.0 * wall + 2.0)
+    if not far.any() or far[0] or far[-1]:
+        return None
+    runs = np.flatnonzero(np.diff(np.concatenate([[0], far.astype(np.int8), [0]])))
+    starts, ends = runs[0::2], runs[1::2] - 1
+    mid = 0.5 * (t[starts] + t[ends])
+    best = int(np.argmin(np.abs(mid - t0)))
+    if t[ends[best]] - t[starts[best]] < 1.0:
+        return None
+    return float(t[starts[best]]), float(t[ends[best]])
+
+
+def _centre_across(
+    grid: SparseSdfGrid, o: FloatArray, d: FloatArray, reach: float
+) -> FloatArray | None:
+    """The middle of the passage across the line ``o + t d`` at ``o``: halfway between
+    the walls sideways and between floor and roof (None out of the water, or where a
+    side is open)."""
+    u = np.cross(d, np.array([0.0, 0.0, 1.0]))
+    if float(np.linalg.norm(u)) < 0.3 or not bool(grid.in_water(o[None, :])[0]):
+        return None
+    u /= np.linalg.norm(u)
+    v = np.cross(u, d)
+    dirs = np.stack([u, -u, v, -v])
+    r = grid.cast_rays(np.tile(o, (4, 1)), dirs, reach)
+    if not np.all(np.isfinite(r) & (r < reach)):
+        return None
+    out: FloatArray = o + 0.5 * (r[0] - r[1]) * u + 0.5 * (r[2] - r[3]) * v
+    return out
 
 
 def _smoothed(pts: FloatArray, half: int) -> FloatArray:

@@ -1,0 +1,249 @@
+"""The paper's evaluation protocol (§V-A), and the place-recognition figures of the field.
+
+Every query descriptor is compared with every reference descriptor. Ground truth
+sorts each pair into one of three classes by the distance between the two segment
+centres (both lie on the tunnel's axis, so for the few metres that matter this is the
+distance along the tunnel):
+
+* a **true match** within ``beta_m`` (1 m in the paper);
+* **ignored** between ``beta_m`` and ``ignore_m`` (5 m): two segments that close share
+  most of their tunnel, so calling them either a hit or a false alarm would be unfair;
+* a **false pair** beyond ``ignore_m``.
+
+Pairs the depth gate would not compare are *not compared*: never retrieved, so a true
+match there is a miss and a false pair there is not a false alarm.
+
+A query *retrieves* every compared reference with distance ``d < alpha``; sweeping
+``alpha`` gives the ROC of eq. 9-10::
+
+    p_d  = true matches retrieved / true matches
+    p_fa = false pairs retrieved / (references x queries)
+
+``recall_at_zero_false_positives`` is ``p_d`` at the largest ``alpha`` with no false
+alarm (ties at that distance count against it); ``auc`` is the area under the ROC of
+true-match recall against the false-pair rate (false retrieved / false pairs, so the
+axis runs to 1). Fig. 7's localisation curve is per query: the share of queries that
+have a true match and retrieve at least one, against the share of all queries that
+retrieve at least one false pair; ``localization_at_zero_false_positive_queries`` is
+the first at the largest ``alpha`` where no query retrieves a false pair.
+
+The field's figures (Scan Context and its successors) rank the references of each
+query and keep the best (top-1): at a threshold it is a positive if its distance is
+below it, a true positive when that reference is a true match, a false positive when
+it is a false pair (a top-1 in the ignored band counts as neither). Precision-recall
+sweeps the threshold (recall over the queries that have a true match); reported are
+``recall_at_100_precision``, ``f1_max`` and ``recall_at_1`` (the share of queries with
+a true match whose top-1 is one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from perception.errors import PerceptionInputError
+
+FloatArray = NDArray[np.float64]
+TRUE, IGNORED, FALSE = 1, 0, -1
+BETA_M = 1.0
+IGNORE_M = 5.0
+
+
+def _centres(values: ArrayLike, name: str) -> FloatArray:
+    a = np.asarray(values, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise PerceptionInputError(f"{name} must be an (N, 3) array", field=name)
+    if not np.all(np.isfinite(a)):
+        raise PerceptionInputError(f"{name} has non-finite coordinates", field=name)
+    return a
+
+
+def pair_labels(
+    query_centres: ArrayLike,
+    reference_centres: ArrayLike,
+    *,
+    beta_m: float = BETA_M,
+    ignore_m: float = IGNORE_M,
+) -> NDArray[np.int8]:
+    """``TRUE``, ``IGNORED`` or ``FALSE`` for every (query, reference) pair."""
+    if not 0 < beta_m <= ignore_m:
+        raise PerceptionInputError("need 0 < beta_m <= ignore_m", field="beta_m")
+    q = _centres(query_centres, "query_centres")
+    r = _centres(reference_centres, "reference_centres")
+    d = np.sqrt(
+        np.maximum(
+            np.sum(q**2, axis=1)[:, None] + np.sum(r**2, axis=1)[None, :] - 2.0 * q @ r.T, 0.0
+        )
+    )
+    labels = np.full(d.shape, FALSE, dtype=np.int8)
+    labels[d <= ignore_m] = IGNORED
+    labels[d <= beta_m] = TRUE
+    return labels
+
+
+def depth_gate_mask(
+    query_depth_m: ArrayLike, reference_depth_m: ArrayLike, gate_m: float | None
+) -> NDArray[np.bool_]:
+    """Which pairs the depth gate compares (all of them when ``gate_m`` is None)."""
+    qd = np.asarray(query_depth_m, dtype=np.float64).reshape(-1)
+    rd = np.asarray(reference_depth_m, dtype=np.float64).reshape(-1)
+    if gate_m is None:
+        return np.ones((qd.size, rd.size), dtype=bool)
+    mask: NDArray[np.bool_] = np.abs(qd[:, None] - rd[None, :]) <= gate_m
+    return mask
+
+
+@dataclass(frozen=True)
+class Roc:
+    """The ROC of eq. 9-10; ``thresholds[i]`` retrieves distances below it."""
+
+    thresholds: FloatArray
+    p_d: FloatArray
+    p_fa: FloatArray
+    false_rate: FloatArray
+    true_matches: int
+    false_pairs: int
+    recall_at_zero_false_positives: float
+    auc: float
+
+
+def _check(distances: ArrayLike, labels: ArrayLike, compared: ArrayLike | None) -> Any:
+    d = np.asarray(distances, dtype=np.float64)
+    lab = np.asarray(labels)
+    if d.shape != lab.shape or d.ndim != 2:
+        raise PerceptionInputError("distances and labels must be the same (Q, R) shape")
+    if np.any(np.isnan(d)):
+        raise PerceptionInputError("distances contain NaN", field="distances")
+    mask = np.ones(d.shape, dtype=bool) if compared is None else np.asarray(compared, dtype=bool)
+    if mask.shape != d.shape:
+        raise PerceptionInputError("compared must have the shape of distances", field="compared")
+    return d, lab, mask
+
+
+def roc(distances: ArrayLike, labels: ArrayLike, compared: ArrayLike | None = None) -> Roc:
+    """The ROC over every threshold at which something changes."""
+    d, lab, mask = _check(distances, labels, compared)
+    n_pairs = d.size
+    true_d = np.sort(d[(lab == TRUE) & mask])
+    false_d = np.sort(d[(lab == FALSE) & mask])
+    n_true = int(np.count_nonzero(lab == TRUE))
+    n_false = int(np.count_nonzero(lab == FALSE))
+    # Retrieval is d < alpha: thresholds just above each distinct distance.
+    cuts = np.unique(np.concatenate([true_d, false_d]))
+    thresholds = np.concatenate([[cuts[0] if cuts.size else 0.0], np.nextafter(cuts, np.inf)])
+    hits = np.searchsorted(true_d, thresholds, side="left")
+    fas = np.searchsorted(false_d, thresholds, side="left")
+    p_d = hits / n_true if n_true else np.zeros(thresholds.size)
+    p_fa = fas / n_pairs if n_pairs else np.zeros(thresholds.size)
+    false_rate = fas / n_false if n_false else np.zeros(thresholds.size)
+    first_false = false_d[0] if false_d.size else np.inf
+    recall0 = float(np.count_nonzero(true_d < first_false) / n_true) if n_true else 0.0
+    x = np.concatenate([false_rate, [1.0]])
+    y = np.concatenate([p_d, [p_d[-1] if p_d.size else 0.0]])
+    auc = float(np.sum(np.diff(x) * 0.5 * (y[1:] + y[:-1]))) if n_true and n_false else 0.0
+    return Roc(
+        thresholds=thresholds,
+        p_d=np.asarray(p_d, dtype=np.float64),
+        p_fa=np.asarray(p_fa, dtype=np.float64),
+        false_rate=np.asarray(false_rate, dtype=np.float64),
+        true_matches=n_true,
+        false_pairs=n_false,
+        recall_at_zero_false_positives=recall0,
+        auc=auc,
+    )
+
+
+@dataclass(frozen=True)
+class Localization:
+    """Fig. 7: per threshold, the share of queries with a true match that retrieve one,
+    against the share of all queries that retrieve a false pair."""
+
+    thresholds: FloatArray
+    p_localized: FloatArray
+    p_false: FloatArray
+    queries: int
+    queries_with_match: int
+    localization_at_zero_false_positive_queries: float
+
+
+def localization(
+    distances: ArrayLike, labels: ArrayLike, compared: ArrayLike | None = None
+) -> Localization:
+    d, lab, mask = _check(distances, labels, compared)
+    q = d.shape[0]
+    has_match = np.any(lab == TRUE, axis=1)
+    best_true = np.where((lab == TRUE) & mask, d, np.inf).min(axis=1, initial=np.inf)
+    best_false = np.where((lab == FALSE) & mask, d, np.inf).min(axis=1, initial=np.inf)
+    finite = np.concatenate([best_true[np.isfinite(best_true)], best_false[np.isfinite(best_false)]])
+    cuts = np.unique(finite)
+    thresholds = np.concatenate([[cuts[0] if cuts.size else 0.0], np.nextafter(cuts, np.inf)])
+    bt = np.sort(best_true[has_match])
+    bf = np.sort(best_false)
+    n_match = int(np.count_nonzero(has_match))
+    p_loc = np.searchsorted(bt, thresholds, side="left") / max(n_match, 1)
+    p_false = np.searchsorted(bf, thresholds, side="left") / max(q, 1)
+    first_false = bf[0] if bf.size else np.inf
+    at_zero = float(np.count_nonzero(bt < first_false) / n_match) if n_match else 0.0
+    return Localization(
+        thresholds=thresholds,
+        p_localized=np.asarray(p_loc, dtype=np.float64),
+        p_false=np.asarray(p_false, dtype=np.float64),
+        queries=q,
+        queries_with_match=n_match,
+        localization_at_zero_false_positive_queries=at_zero,
+    )
+
+
+@dataclass(frozen=True)
+class PlaceRecognition:
+    """The field's top-1 figures (module docstring)."""
+
+    thresholds: FloatArray
+    precision: FloatArray
+    recall: FloatArray
+    recall_at_100_precision: float
+    f1_max: float
+    recall_at_1: float
+    queries_with_match: int
+
+
+def place_recognition(
+    distances: ArrayLike, labels: ArrayLike, compared: ArrayLike | None = None
+) -> PlaceRecognition:
+    d, lab, mask = _check(distances, labels, compared)
+    q = d.shape[0]
+    has_match = np.any(lab == TRUE, axis=1)
+    n_match = int(np.count_nonzero(has_match))
+    masked = np.where(mask, d, np.inf)
+    if d.shape[1] == 0:
+        empty = np.zeros(0)
+        return PlaceRecognition(empty, empty, empty, 0.0, 0.0, 0.0, n_match)
+    top = np.argmin(masked, axis=1)  # first index on ties: deterministic
+    top_d = masked[np.arange(q), top]
+    top_lab = lab[np.arange(q), top]
+    answered = np.isfinite(top_d)
+    tp_mask = answered & (top_lab == TRUE)
+    fp_mask = answered & (top_lab == FALSE)
+    recall_at_1 = float(np.count_nonzero(tp_mask & has_match) / n_match) if n_match else 0.0
+    tp_d = np.sort(top_d[tp_mask])
+    fp_d = np.sort(top_d[fp_mask])
+    cuts = np.unique(np.concatenate([tp_d, fp_d]))
+    thresholds = np.nextafter(cuts, np.inf)
+    tp = np.searchsorted(tp_d, thresholds, side="left").astype(np.float64)
+    fp = np.searchsorted(fp_d, thresholds, side="left").astype(np.float64)
+    precision = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1.0), 1.0)
+    recall = tp / n_match if n_match else np.zeros_like(tp)
+    f1 = np.where(precision + recall > 0, 2 * precision * recall / (precision + recall), 0.0)
+    perfect = recall[precision >= 1.0]
+    return PlaceRecognition(
+        thresholds=thresholds,
+        precision=precision,
+        recall=recall,
+        recall_at_100_precision=float(perfect.max()) if perfect.size else 0.0,
+        f1_max=float(f1.max()) if f1.size else 0.0,
+        recall_at_1=recall_at_1,
+        queries_with_match=n_match,
+    )
