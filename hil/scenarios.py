@@ -173,6 +173,26 @@ def two_runs_goals(graph: TunnelGraph, max_run_m: float = 800.0) -> tuple[str, s
     return best[1], best[2], best[3]
 
 
+SINGLE_PASSAGE_QUERY_SHARE = 0.6
+
+
+def _farthest_end(graph: TunnelGraph) -> tuple[str, float]:
+    tether = next(n.id for n in graph.nodes.values() if n.kind == "tether")
+    best = ("", -1.0)
+    for n in sorted(graph.nodes):
+        if n == tether:
+            continue
+        try:
+            length = _path_length(graph, graph.shortest_path(tether, n))
+        except WorldError:
+            continue
+        if length > best[1]:
+            best = (n, length)
+    if best[1] <= 0:
+        raise WorldError("the world has no tunnel from its tether", field="graph")
+    return best
+
+
 def experiment_simulator_config() -> SimulatorConfig:
     """The sensors of the two-runs experiment: the default suite with the profiling
     sonar turning twice a second, so that at 0.4 m/s a radial profile (and a slide
@@ -195,7 +215,8 @@ def two_runs(
 ) -> dict[str, dict[str, Any]]:
     """Write ``reference.mcap`` and ``query.mcap`` into ``out_dir``: two runs through
     the built-in forked cave (``world`` None) or through any world, between the goals of
-    :func:`two_runs_goals`."""
+    :func:`two_runs_goals`; in a world of one passage the reference drives it to its end
+    and the query the first 60 % of it (its recording stops there)."""
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -207,10 +228,19 @@ def two_runs(
         goals = [("reference", "reference_end"), ("query", "query_end")]
         shared = SHARED_M
     else:
-        ref, qry, shared = two_runs_goals(world.graph)
+        try:
+            ref, qry, shared = two_runs_goals(world.graph)
+        except WorldError:
+            # One passage, no fork (e.g. Bistrac): the query run turns back part way.
+            ref, length = _farthest_end(world.graph)
+            qry, shared = ref, SINGLE_PASSAGE_QUERY_SHARE * length
         goals = [("reference", ref), ("query", qry)]
     runs = {}
     for k, (name, goal) in enumerate(goals):
+        limit = max_sim_time_s
+        if name == "query" and goal == goals[0][1]:
+            own = shared / EXPERIMENT_CRUISE_MPS
+            limit = own if limit is None else min(limit, own)
         summary = simulate(
             world,
             out_dir / f"{name}.mcap",
@@ -218,7 +248,7 @@ def two_runs(
             route=[goal],
             config=experiment_simulator_config(),
             cruise_mps=EXPERIMENT_CRUISE_MPS,
-            max_sim_time_s=max_sim_time_s,
+            max_sim_time_s=limit,
             progress=progress,
         )
         runs[name] = {**summary.as_dict(), "goal": goal, "shared_m": shared}

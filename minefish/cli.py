@@ -93,7 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--seed", type=int, help="override the spec's seed (world and noise)")
     simulate.add_argument(
-        "--scenario", choices=["two-runs"], help="a built-in experiment instead of WORLD.yaml"
+        "--scenario",
+        choices=["two-runs"],
+        help=(
+            "the paper's experiment: two runs sharing a stretch, then diverging (through "
+            "WORLD.yaml if given, else the built-in forked cave)"
+        ),
     )
     simulate.add_argument("--max-sim-time", type=float, help="stop after this much sim time [s]")
     simulate.add_argument(
@@ -117,6 +122,47 @@ def build_parser() -> argparse.ArgumentParser:
     sim_bench.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     sim_bench.add_argument("--quick", action="store_true", help="a small world, for a smoke test")
     sim_bench.set_defaults(func=_cmd_bench_sim)
+
+    ext_bench = bench_sub.add_parser(
+        "extraction",
+        help="graph extraction from scanned procedural mines and caves against their truth",
+    )
+    ext_bench.add_argument("--mines", type=int, default=50, help="mine seeds (from 0)")
+    ext_bench.add_argument("--caves", type=int, default=20, help="cave seeds (from 0)")
+    ext_bench.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    ext_bench.set_defaults(func=_cmd_bench_extraction)
+
+    index_bench = bench_sub.add_parser(
+        "index",
+        help="the KL index for 10^4-10^6 slide images against exhaustive search",
+    )
+    index_bench.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    index_bench.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
+    index_bench.add_argument(
+        "--cache", type=Path, help="keep the generated descriptors here between runs"
+    )
+    index_bench.set_defaults(func=_cmd_bench_index)
+
+    experiment = sub.add_parser("experiment", help="evaluations that write figures and JSON")
+    exp_sub = experiment.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
+    slide = exp_sub.add_parser(
+        "slide-images",
+        help="the paper's evaluation (ROC, metrics, depth gates) with a Scan Context baseline",
+        description=(
+            "Make slide images from the radial sonar of a reference and a query run "
+            "(placed by ground truth, as in the paper), build the library from the "
+            "reference, query it with the other run and write DIR/results.json and one "
+            "PNG per figure. With no recordings, first simulate the two-runs scenario "
+            "(through WORLD.yaml if --world is given)."
+        ),
+    )
+    slide.add_argument("--reference", type=Path, help="reference run (.mcap)")
+    slide.add_argument("--query", type=Path, help="query run (.mcap)")
+    slide.add_argument("--world", type=Path, help="world spec for the two-runs scenario")
+    slide.add_argument("--seed", type=int, default=0, help="scenario seed (world and noise)")
+    slide.add_argument("--max-sim-time", type=float, help="cut each simulated run [s]")
+    slide.add_argument("--out", type=Path, required=True, help="output directory")
+    slide.set_defaults(func=_cmd_experiment_slide_images)
 
     lib = sub.add_parser("library", help="descriptor library files")
     lib_sub = lib.add_subparsers(dest="library", metavar="ACTION", required=True)
@@ -166,14 +212,23 @@ def _cmd_simulate(args: argparse.Namespace, progress: Progress) -> int:
     if args.scenario == "two-runs":
         from hil.scenarios import two_runs
 
+        scenario_world = None
+        if args.world is not None:
+            from hil.world.spec import load_world
+
+            scenario_world = load_world(args.world, args.seed)
         result = two_runs(
             args.out,
             seed=args.seed if args.seed is not None else 0,
+            world=scenario_world,
             max_sim_time_s=args.max_sim_time,
             progress=progress,
         )
         for name, run in result.items():
-            print(f"{name}: {run['out']} ({run['distance_m']:.0f} m, {run['sim_time_s']:.0f} s)")
+            print(
+                f"{name}: {run['out']} to {run['goal']} ({run['distance_m']:.0f} m, "
+                f"{run['sim_time_s']:.0f} s; first {run['shared_m']:.0f} m shared)"
+            )
         return 0
     if args.world is None:
         raise InvalidInputError("give a world spec (WORLD.yaml) or --scenario", field="world")
@@ -236,6 +291,47 @@ def _cmd_bench_sim(args: argparse.Namespace, progress: Progress) -> int:
     print(format_sim_table(result))
     if args.json:
         _write_json(args.json, result)
+    return 0
+
+
+def _cmd_bench_extraction(args: argparse.Namespace, progress: Progress) -> int:
+    from hil.extraction_bench import format_extraction_table, run_extraction_bench
+
+    result = run_extraction_bench(mines=args.mines, caves=args.caves, progress=progress)
+    print(format_extraction_table(result))
+    if args.json:
+        _write_json(args.json, result)
+    return 0
+
+
+def _cmd_bench_index(args: argparse.Namespace, progress: Progress) -> int:
+    from perception.index_bench import format_index_table, run_index_bench
+
+    result = run_index_bench(quick=args.quick, cache_dir=args.cache, progress=progress)
+    print(format_index_table(result))
+    if args.json:
+        _write_json(args.json, result)
+    return 0
+
+
+def _cmd_experiment_slide_images(args: argparse.Namespace, progress: Progress) -> int:
+    from minefish.experiment import format_results, run_experiment
+
+    world = None
+    if args.world is not None:
+        from hil.world.spec import load_world
+
+        world = load_world(args.world, args.seed)
+    results = run_experiment(
+        args.out,
+        reference=args.reference,
+        query=args.query,
+        world=world,
+        seed=args.seed,
+        max_sim_time_s=args.max_sim_time,
+        progress=progress,
+    )
+    print(format_results(results))
     return 0
 
 

@@ -28,9 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from hil.log.mcap_log import read_messages
-from hil.messages import GroundTruth, RadialSonarScan
-from hil.pose_history import PoseHistory, radial_scan_world_points
+from hil.pose_history import PlacedTurn, placed_radial_turns
 from hil.route import make_route
 from hil.run_sim import simulate
 from hil.scenarios import two_runs_world
@@ -120,39 +118,32 @@ def run_demo(
     return summary
 
 
+def as_radial_scan(turn: PlacedTurn) -> RadialScan:
+    """A placed turn of a recording as perception's input."""
+    return RadialScan(
+        stamp_ns=turn.stamp_ns,
+        path_m=turn.path_m,
+        origin_world=turn.origin_world,
+        points_world=turn.points_world,
+        axis_world=turn.axis_world,
+    )
+
+
 def _slide_images(
     log: Path, turnaround_m: float, config: DemoConfig, progress: ProgressSink
 ) -> tuple[list[SlideImage], list[SlideImage], dict[str, Any]]:
     """Slide images of each leg from the recorded radial sonar, placed by ground truth."""
-    poses = PoseHistory()
-    scans: list[RadialSonarScan] = []
-    for msg in read_messages(log, topics=[GroundTruth.topic, RadialSonarScan.topic]):
-        if isinstance(msg, GroundTruth):
-            poses.add_ground_truth(msg)
-        elif isinstance(msg, RadialSonarScan):
-            scans.append(msg)
+    turns, _ = placed_radial_turns(log)
     legs = {
         "out": SlideImageBuilder(config.slide_image),
         "back": SlideImageBuilder(config.slide_image),
     }
     made: dict[str, list[SlideImage]] = {"out": [], "back": []}
-    progress.start("slide images", len(scans))
-    for msg in scans:
+    progress.start("slide images", len(turns))
+    for t in turns:
         progress.advance()
-        placed = radial_scan_world_points(msg, poses)
-        if placed is None:
-            continue
-        points, origin, axis, path_m = placed
-        leg = "out" if path_m < turnaround_m else "back"
-        result = legs[leg].add_scan(
-            RadialScan(
-                stamp_ns=msg.stamp_ns,
-                path_m=path_m,
-                origin_world=origin,
-                points_world=points,
-                axis_world=axis,
-            )
-        )
+        leg = "out" if t.path_m < turnaround_m else "back"
+        result = legs[leg].add_scan(as_radial_scan(t))
         if isinstance(result, SlideImage):
             made[leg].append(result)
     progress.done()

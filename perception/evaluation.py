@@ -236,7 +236,10 @@ def place_recognition(
     fp = np.searchsorted(fp_d, thresholds, side="left").astype(np.float64)
     precision = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1.0), 1.0)
     recall = tp / n_match if n_match else np.zeros_like(tp)
-    f1 = np.where(precision + recall > 0, 2 * precision * recall / (precision + recall), 0.0)
+    total = precision + recall
+    f1 = np.divide(
+        2 * precision * recall, total, out=np.zeros_like(total), where=total > 0
+    )
     perfect = recall[precision >= 1.0]
     return PlaceRecognition(
         thresholds=thresholds,
