@@ -126,7 +126,7 @@ def two_runs_world(seed: int) -> GridWorld:
 
 def _path_length(graph: TunnelGraph, path: list[str]) -> float:
     total = 0.0
-    for a, b in zip(path, path[1:], strict=False):
+    for a, b in itertools.pairwise(path):
         total += min(e.length_m for e in graph.edges if {e.a, e.b} == {a, b})
     return total
 

@@ -27,13 +27,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from perception.scan_context import (
-    RingKeyIndex,
-    ScanContext,
-    ScanContextBuilder,
-    ScanContextConfig,
-    pairwise_scan_context,
-)
 from pydantic import BaseModel, ConfigDict, Field
 
 from hil.pose_history import PlacedTurn, placed_radial_turns
@@ -54,6 +47,13 @@ from perception.evaluation import (
     roc,
 )
 from perception.metrics import MetricName, check_metric, pairwise
+from perception.scan_context import (
+    RingKeyIndex,
+    ScanContext,
+    ScanContextBuilder,
+    ScanContextConfig,
+    pairwise_scan_context,
+)
 from perception.slide_image import SlideImage, mirror_flat
 
 FloatArray = NDArray[np.float64]

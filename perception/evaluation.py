@@ -177,7 +177,9 @@ def localization(
     has_match = np.any(lab == TRUE, axis=1)
     best_true = np.where((lab == TRUE) & mask, d, np.inf).min(axis=1, initial=np.inf)
     best_false = np.where((lab == FALSE) & mask, d, np.inf).min(axis=1, initial=np.inf)
-    finite = np.concatenate([best_true[np.isfinite(best_true)], best_false[np.isfinite(best_false)]])
+    finite = np.concatenate(
+        [best_true[np.isfinite(best_true)], best_false[np.isfinite(best_false)]]
+    )
     cuts = np.unique(finite)
     thresholds = np.concatenate([[cuts[0] if cuts.size else 0.0], np.nextafter(cuts, np.inf)])
     bt = np.sort(best_true[has_match])
@@ -237,9 +239,7 @@ def place_recognition(
     precision = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1.0), 1.0)
     recall = tp / n_match if n_match else np.zeros_like(tp)
     total = precision + recall
-    f1 = np.divide(
-        2 * precision * recall, total, out=np.zeros_like(total), where=total > 0
-    )
+    f1 = np.divide(2 * precision * recall, total, out=np.zeros_like(total), where=total > 0)
     perfect = recall[precision >= 1.0]
     return PlaceRecognition(
         thresholds=thresholds,

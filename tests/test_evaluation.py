@@ -31,13 +31,14 @@ D = np.array(
 
 def test_pairs_are_sorted_into_hits_ignored_and_false_alarms() -> None:
     labels = pair_labels(Q, R)
-    T, I, F = TRUE, IGNORED, FALSE
-    assert labels.tolist() == [[T, I, F, F, F], [F, F, F, T, F], [F, F, F, F, T]]
+    T, N, F = TRUE, IGNORED, FALSE
+    assert labels.tolist() == [[T, N, F, F, F], [F, F, F, T, F], [F, F, F, F, T]]
 
 
 def test_roc_counts() -> None:
     r = roc(D, pair_labels(Q, R))
-    assert r.true_matches == 3 and r.false_pairs == 11
+    assert r.true_matches == 3
+    assert r.false_pairs == 11
     # The nearest false pair is q1-r0 at 0.4: below it q0-r0 (0.2) and q2-r4 (0.15) are
     # recalled, q1-r3 (0.45) is not; the ignored q0-r1 at 0.1 is no false alarm.
     assert r.recall_at_zero_false_positives == pytest.approx(2 / 3)
@@ -46,14 +47,17 @@ def test_roc_counts() -> None:
     assert r.p_d[k] == pytest.approx(1.0)
     assert r.p_fa[k] == pytest.approx(2 / 15)  # eq. 10: over references x queries
     assert r.false_rate[k] == pytest.approx(2 / 11)
-    assert r.p_d[0] == 0.0 and r.p_fa[0] == 0.0
-    assert r.p_d[-1] == 1.0 and r.false_rate[-1] == 1.0
+    assert r.p_d[0] == 0.0
+    assert r.p_fa[0] == 0.0
+    assert r.p_d[-1] == 1.0
+    assert r.false_rate[-1] == 1.0
     assert 0.0 < r.auc < 1.0
 
 
 def test_localization_counts_queries() -> None:
     loc = localization(D, pair_labels(Q, R))
-    assert loc.queries == 3 and loc.queries_with_match == 3
+    assert loc.queries == 3
+    assert loc.queries_with_match == 3
     # Nearest false pair of each query: 0.5, 0.4, 0.7; at 0.4 none has a false one and
     # q0 (0.2) and q2 (0.15) have their true match.
     assert loc.localization_at_zero_false_positive_queries == pytest.approx(2 / 3)

@@ -29,7 +29,7 @@ def short_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
 
 
 def test_writes_results_and_every_figure(short_run: tuple[Path, dict[str, object]]) -> None:
-    out, results = short_run
+    out, _results = short_run
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk["schema"] == "minefish.experiment.slide_images/1"
     for name in (
