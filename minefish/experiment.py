@@ -299,6 +299,7 @@ def evaluate(
         "depth_gate_comparison_reduction": reduction,
         "depth_gate_m": config.depth_gate_m,
         "depth_gates": gates,
+        "depth_range_m": _depth_range(reference.images[main] + query.images[main]),
         "binnings": binnings,
         "forward_only": {main: forward_only} if forward_only else {},
         "scan_context": sc,
@@ -319,6 +320,14 @@ def evaluate(
         "config": config.model_dump(mode="json"),
     }
     return results, curves
+
+
+def _depth_range(images: list[SlideImage]) -> dict[str, float]:
+    """The span of segment depths: the depth gate can only save what the cave spans."""
+    depths = np.array([im.depth_m for im in images if im.stable])
+    if depths.size == 0:
+        return {"min": 0.0, "max": 0.0}
+    return {"min": float(depths.min()), "max": float(depths.max())}
 
 
 def _scan_context(reference: _Run, query: _Run, config: ExperimentConfig) -> dict[str, Any]:
