@@ -1,0 +1,168 @@
+"""Scoring an estimated trajectory against ground truth (ground truth is used only here).
+
+Both trajectories are in the world frame the vehicle starts in: it knows its tether, so
+no alignment is fitted (an aligned ATE would hide the drift the figures are about).
+Ground truth is interpolated at the estimate's stamps (yaw on the circle).
+
+Figures (:func:`trajectory_metrics`):
+
+* ``distance_travelled_m`` - ground-truth path length over the scored stretch;
+* ``ate_rmse_m`` - rms horizontal position error;
+* ``max_error_m``, ``final_error_m`` - the largest and the last horizontal error;
+* ``drift_percent_of_distance`` - the final horizontal error over the distance travelled,
+  in percent (the usual figure for dead-reckoning drift);
+* ``yaw_drift_deg_per_100m`` - the final yaw error per 100 m travelled;
+* ``depth_rmse_m`` - rms depth error;
+* ``nees_within_bounds_fraction`` - the share of samples whose normalised estimation
+  error squared over (x, y, yaw) lies inside the two-sided 95 % chi-square bounds for 3
+  degrees of freedom (only when covariances are given).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from minefish.errors import InvalidInputError
+
+FloatArray = NDArray[np.float64]
+
+
+def wrap(a: ArrayLike) -> FloatArray:
+    out: FloatArray = (np.asarray(a, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi
+    return out
+
+
+def _column(values: ArrayLike, n: int, name: str, width: int | None = None) -> FloatArray:
+    a = np.asarray(values, dtype=np.float64)
+    expect = (n,) if width is None else (n, width)
+    if a.shape != expect:
+        raise InvalidInputError(f"{name} must have shape {expect}, not {a.shape}", field=name)
+    return a
+
+
+def interpolate_truth(
+    stamps_ns: ArrayLike,
+    truth_stamps_ns: ArrayLike,
+    truth_xyz: ArrayLike,
+    truth_yaw: ArrayLike,
+) -> tuple[FloatArray, FloatArray]:
+    """Ground-truth position and yaw at ``stamps_ns`` (linear; yaw unwrapped first)."""
+    ts = np.asarray(truth_stamps_ns, dtype=np.float64)
+    if ts.ndim != 1 or ts.size < 2 or np.any(np.diff(ts) <= 0):
+        raise InvalidInputError("ground truth stamps must increase", field="truth_stamps_ns")
+    xyz = _column(truth_xyz, ts.size, "truth_xyz", 3)
+    yaw = np.unwrap(_column(truth_yaw, ts.size, "truth_yaw"))
+    t = np.asarray(stamps_ns, dtype=np.float64)
+    pos = np.stack([np.interp(t, ts, xyz[:, k]) for k in range(3)], axis=1)
+    return pos, wrap(np.interp(t, ts, yaw))
+
+
+def trajectory_metrics(
+    stamps_ns: ArrayLike,
+    est_xyz: ArrayLike,
+    est_yaw: ArrayLike,
+    truth_stamps_ns: ArrayLike,
+    truth_xyz: ArrayLike,
+    truth_yaw: ArrayLike,
+    covariance_xy_yaw: ArrayLike | None = None,
+) -> dict[str, float | None]:
+    """The figures of the module docstring for one estimated trajectory."""
+    t = np.asarray(stamps_ns, dtype=np.float64)
+    if t.ndim != 1 or t.size < 2:
+        raise InvalidInputError("need at least two estimates", field="stamps_ns")
+    n = t.size
+    xyz = _column(est_xyz, n, "est_xyz", 3)
+    yaw = _column(est_yaw, n, "est_yaw")
+    ts = np.asarray(truth_stamps_ns, dtype=np.float64)
+    inside = (t >= ts[0]) & (t <= ts[-1])
+    if np.count_nonzero(inside) < 2:
+        raise InvalidInputError("the estimate does not overlap ground truth", field="stamps_ns")
+    t, xyz, yaw = t[inside], xyz[inside], yaw[inside]
+    g_xyz, g_yaw = interpolate_truth(t, truth_stamps_ns, truth_xyz, truth_yaw)
+    err_xy = np.linalg.norm(xyz[:, :2] - g_xyz[:, :2], axis=1)
+    err_yaw = wrap(yaw - g_yaw)
+    dist = float(np.sum(np.linalg.norm(np.diff(g_xyz, axis=0), axis=1)))
+    out: dict[str, float | None] = {
+        "distance_travelled_m": dist,
+        "ate_rmse_m": float(np.sqrt(np.mean(err_xy**2))),
+        "max_error_m": float(err_xy.max()),
+        "final_error_m": float(err_xy[-1]),
+        "drift_percent_of_distance": 100.0 * float(err_xy[-1]) / dist if dist > 0 else None,
+        "yaw_drift_deg_per_100m": (
+            math.degrees(abs(float(err_yaw[-1]))) * 100.0 / dist if dist > 0 else None
+        ),
+        "depth_rmse_m": float(np.sqrt(np.mean((xyz[:, 2] - g_xyz[:, 2]) ** 2))),
+        "nees_within_bounds_fraction": None,
+        "samples": float(t.size),
+    }
+    if covariance_xy_yaw is not None:
+        cov = np.asarray(covariance_xy_yaw, dtype=np.float64)
+        if cov.shape != (n, 3, 3):
+            raise InvalidInputError("covariance must be (N, 3, 3)", field="covariance_xy_yaw")
+        cov = cov[inside]
+        e = np.stack([xyz[:, 0] - g_xyz[:, 0], xyz[:, 1] - g_xyz[:, 1], err_yaw], axis=1)
+        out["nees_within_bounds_fraction"] = nees_within_bounds(e, cov)
+    return out
+
+
+def nees(errors: ArrayLike, covariances: ArrayLike) -> FloatArray:
+    """e^T P^-1 e per sample (NaN where P is not positive definite)."""
+    e = np.asarray(errors, dtype=np.float64)
+    p = np.asarray(covariances, dtype=np.float64)
+    out = np.full(e.shape[0], np.nan)
+    for i in range(e.shape[0]):
+        try:
+            c = np.linalg.cholesky(p[i])
+        except np.linalg.LinAlgError:
+            continue
+        y = np.linalg.solve(c, e[i])
+        out[i] = float(y @ y)
+    return out
+
+
+def nees_within_bounds(errors: ArrayLike, covariances: ArrayLike, level: float = 0.95) -> float:
+    """Share of samples with NEES inside the two-sided chi-square ``level`` bounds."""
+    from scipy.stats import chi2
+
+    e = np.asarray(errors, dtype=np.float64)
+    dof = e.shape[1]
+    lo, hi = chi2.ppf((1 - level) / 2, dof), chi2.ppf(1 - (1 - level) / 2, dof)
+    v = nees(e, covariances)
+    ok = np.isfinite(v) & (v >= lo) & (v <= hi)
+    return float(np.count_nonzero(ok) / max(1, v.size))
+
+
+def write_tum(path: Path, stamps_ns: ArrayLike, xyz: ArrayLike, yaw: ArrayLike) -> None:
+    """A TUM trajectory file (``t x y z qx qy qz qw``, one pose per line, t in seconds):
+    what evo and most SLAM tools read. Roll and pitch are written as zero (the planar
+    estimate); byte-identical for identical input."""
+    t = np.asarray(stamps_ns, dtype=np.int64)
+    p = _column(xyz, t.size, "xyz", 3)
+    y = _column(yaw, t.size, "yaw")
+    lines = []
+    for k in range(t.size):
+        half = 0.5 * float(y[k])
+        sec = f"{int(t[k]) // 1_000_000_000}.{int(t[k]) % 1_000_000_000:09d}"
+        lines.append(
+            f"{sec} {p[k, 0]:.6f} {p[k, 1]:.6f} {p[k, 2]:.6f} 0.000000 0.000000 "
+            f"{math.sin(half):.9f} {math.cos(half):.9f}"
+        )
+    path.write_text("\n".join(lines) + ("\n" if lines else ""))
+
+
+def summary(metrics: dict[str, Any]) -> str:
+    """One line of the headline figures."""
+    drift = metrics.get("drift_percent_of_distance")
+    yaw = metrics.get("yaw_drift_deg_per_100m")
+    nees_f = metrics.get("nees_within_bounds_fraction")
+    return (
+        f"drift {drift:.2f} % of {metrics['distance_travelled_m']:.0f} m, "
+        f"ATE {metrics['ate_rmse_m']:.2f} m, yaw {yaw:.2f} deg/100 m, "
+        f"depth RMSE {metrics['depth_rmse_m']:.3f} m"
+        + (f", NEES in bounds {nees_f:.0%}" if nees_f is not None else "")
+    )
