@@ -31,12 +31,15 @@ The index. The compressed embeddings are grouped by an IVF coarse quantiser
 (seeded k-means on a sample, about ``list_factor * sqrt(N)`` lists). A query scans
 the ``nprobe`` lists whose centroids are nearest (and further lists, nearest first,
 until at least ``candidates`` references have passed the depth gate), keeps the
-``candidates`` smallest bounds, computes their exact KL from the stored uint8 bins
-and returns the best ``k``. With ``exact=True`` every list is visited in increasing
-order of a list-level bound (centroid distance minus the list's radius, and the
-list's residual range) and the search stops only when that bound exceeds the current
-k-th exact distance; inside a list, references whose own bound exceeds it are
-skipped. That answer is the exhaustive one, indices and distances.
+``candidates`` smallest bounds and computes their exact KL from the stored uint8
+bins, in increasing order of the bound and only until the bound exceeds the current
+k-th exact distance (the rest cannot enter), and returns the best ``k``.
+
+With ``exact=True`` every list is visited in increasing order of a list-level bound
+(centroid distance minus the list's radius, and the list's residual range) and the
+search stops only when that bound exceeds the current k-th exact distance; inside a
+list, references whose own bound exceeds it are skipped. That answer is the
+exhaustive one, indices and distances.
 
 Exact distances here are computed one pair at a time in a fixed order (bins through a
 256-entry table of ``ln(count + eps)``), so the value of a pair does not depend on
@@ -49,11 +52,10 @@ optional depth gate keeps references with ``|depth - query depth| <= gate``, as
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from functools import cache
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -66,8 +68,8 @@ IntpArray = NDArray[np.intp]
 
 DEFAULT_DIM = 32
 DEFAULT_LIST_FACTOR = 1.0
-DEFAULT_NPROBE = 24
-DEFAULT_CANDIDATES = 256
+DEFAULT_NPROBE = 16
+DEFAULT_CANDIDATES = 1024
 DEFAULT_KMEANS_ITERATIONS = 12
 DEFAULT_TRAIN_PER_LIST = 96
 DEFAULT_MAX_TRAIN = 150_000
@@ -159,328 +161,345 @@ def _log_table() -> FloatArray:
 # --- compiled kernels ----------------------------------------------------------------
 
 
-@cache
-def _kernels() -> dict[str, Callable[..., Any]]:
-    import numba
+@numba.njit(cache=True, nogil=True)
+def _kl_params(row: Any, table: Any, eps: Any, p: Any, lp: Any) -> None:
+    n = row.shape[0]
+    s = 0
+    for t in range(n):
+        s += row[t]
+    total = float(s) + n * eps
+    ln_total = math.log(total)
+    for t in range(n):
+        p[t] = (row[t] + eps) / total
+        lp[t] = table[row[t]] - ln_total
 
-    @numba.njit(cache=True, nogil=True)
-    def kl_params(row: Any, table: Any, eps: Any, p: Any, lp: Any) -> None:
-        n = row.shape[0]
-        s = 0
-        for t in range(n):
-            s += row[t]
-        total = float(s) + n * eps
-        ln_total = math.log(total)
-        for t in range(n):
-            p[t] = (row[t] + eps) / total
-            lp[t] = table[row[t]] - ln_total
 
-    @numba.njit(cache=True, nogil=True)
-    def kl_pair(qp: Any, qlp: Any, row: Any, table: Any, eps: Any) -> Any:
-        n = row.shape[0]
-        s = 0
-        for t in range(n):
-            s += row[t]
-        total = float(s) + n * eps
-        ln_total = math.log(total)
-        acc = 0.0
-        for t in range(n):
-            pt = (row[t] + eps) / total
-            acc += (qp[t] - pt) * (qlp[t] - (table[row[t]] - ln_total))
-        return acc if acc > 0.0 else 0.0
+@numba.njit(cache=True, nogil=True)
+def _kl_pair(qp: Any, qlp: Any, row: Any, table: Any, eps: Any) -> Any:
+    n = row.shape[0]
+    s = 0
+    for t in range(n):
+        s += row[t]
+    total = float(s) + n * eps
+    ln_total = math.log(total)
+    acc = 0.0
+    for t in range(n):
+        pt = (row[t] + eps) / total
+        acc += (qp[t] - pt) * (qlp[t] - (table[row[t]] - ln_total))
+    return acc if acc > 0.0 else 0.0
 
-    @numba.njit(cache=True, nogil=True)
-    def kl_rows(query: Any, bins: Any, rows: Any, table: Any, eps: Any, out: Any) -> None:
-        n = query.shape[0]
-        qp = np.empty(n)
-        qlp = np.empty(n)
-        kl_params(query, table, eps, qp, qlp)
-        for i in range(rows.shape[0]):
-            out[i] = kl_pair(qp, qlp, bins[rows[i]], table, eps)
 
-    @numba.njit(cache=True, nogil=True)
-    def sq_dist(zq: Any, Z: Any, j: Any) -> Any:
+@numba.njit(cache=True, nogil=True)
+def _kl_rows(query: Any, bins: Any, rows: Any, table: Any, eps: Any, out: Any) -> None:
+    n = query.shape[0]
+    qp = np.empty(n)
+    qlp = np.empty(n)
+    _kl_params(query, table, eps, qp, qlp)
+    for i in range(rows.shape[0]):
+        out[i] = _kl_pair(qp, qlp, bins[rows[i]], table, eps)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sq_dist(zq: Any, Z: Any, j: Any) -> Any:
+    acc = 0.0
+    for t in range(zq.shape[0]):
+        d = zq[t] - Z[j, t]
+        acc += d * d
+    return acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _take_smallest(values: Any, m: Any, c: Any) -> Any:
+    """Positions of the ``c`` smallest of ``values[:m]``, ties in scan order."""
+    if m <= c:
+        return np.arange(m)
+    thr = np.partition(values[:m].copy(), c - 1)[c - 1]
+    out = np.empty(c, dtype=np.int64)
+    n = 0
+    for i in range(m):
+        if values[i] < thr:
+            out[n] = i
+            n += 1
+    for i in range(m):
+        if n >= c:
+            break
+        if values[i] == thr:
+            out[n] = i
+            n += 1
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _safe_bound(zq: Any, rq: Any, Z: Any, R: Any, j: Any, slack: Any, factor: Any) -> Any:
+    """The pruning bound for stored row ``j``: lengths shortened by ``slack`` first."""
+    a = math.sqrt(_sq_dist(zq, Z, j)) - slack
+    a = a if a > 0.0 else 0.0
+    b = abs(rq - R[j]) - slack
+    b = b if b > 0.0 else 0.0
+    return factor * (a * a + b * b)
+
+
+@numba.njit(cache=True, nogil=True)
+def _insert(top_d: Any, top_i: Any, count: Any, d: Any, ref: Any) -> Any:
+    """Put (d, ref) into the ascending top list if it belongs there; the new count."""
+    k = top_d.shape[0]
+    if count == k and (d > top_d[k - 1] or (d == top_d[k - 1] and ref > top_i[k - 1])):
+        return count
+    slot = count if count < k else k - 1
+    while slot > 0 and (top_d[slot - 1] > d or (top_d[slot - 1] == d and top_i[slot - 1] > ref)):
+        top_d[slot] = top_d[slot - 1]
+        top_i[slot] = top_i[slot - 1]
+        slot -= 1
+    top_d[slot] = d
+    top_i[slot] = ref
+    return count + 1 if count < k else count
+
+
+@numba.njit(cache=True, nogil=True)
+def _approx_one(
+    query: Any,
+    zq: Any,
+    rq: Any,
+    qdepth: Any,
+    gate: Any,
+    centroids: Any,
+    offsets: Any,
+    Z: Any,
+    R: Any,
+    ids: Any,
+    depth: Any,
+    bins: Any,
+    table: Any,
+    eps: Any,
+    slack: Any,
+    factor: Any,
+    nprobe: Any,
+    cands: Any,
+    k: Any,
+    out_ids: Any,
+    out_d: Any,
+) -> Any:
+    n_lists = centroids.shape[0]
+    cd = np.empty(n_lists)
+    for lst in range(n_lists):
         acc = 0.0
         for t in range(zq.shape[0]):
-            d = zq[t] - Z[j, t]
+            d = zq[t] - centroids[lst, t]
             acc += d * d
-        return acc
+        cd[lst] = acc
+    order = np.argsort(cd, kind="mergesort")
+    probe = min(nprobe, n_lists)
+    total = 0
+    for i in range(probe):
+        lst = order[i]
+        total += offsets[lst + 1] - offsets[lst]
+    bounds = np.empty(max(total, cands, 1))
+    pos = np.empty(bounds.shape[0], dtype=np.int64)
+    m = 0
+    gated = gate > 0.0
+    for i in range(n_lists):
+        # At least nprobe lists, and on until cands references passed the gate.
+        if i >= probe and m >= cands:
+            break
+        lst = order[i]
+        size = offsets[lst + 1] - offsets[lst]
+        if m + size > bounds.shape[0]:
+            grown = max(2 * bounds.shape[0], m + size)
+            nb = np.empty(grown)
+            npos = np.empty(grown, dtype=np.int64)
+            nb[:m] = bounds[:m]
+            npos[:m] = pos[:m]
+            bounds = nb
+            pos = npos
+        for j in range(offsets[lst], offsets[lst + 1]):
+            if gated and abs(depth[j] - qdepth) > gate:
+                continue
+            dr = rq - R[j]
+            bounds[m] = _sq_dist(zq, Z, j) + dr * dr
+            pos[m] = j
+            m += 1
+    if m == 0:
+        return 0, 0, 0
+    picked = _take_smallest(bounds, m, cands)
+    c = picked.shape[0]
+    # Re-rank in increasing order of the safe bound; stop once it passes the k-th
+    # exact distance (what remains cannot enter: the answer is that of all c).
+    safe = np.empty(c)
+    for i in range(c):
+        safe[i] = _safe_bound(zq, rq, Z, R, pos[picked[i]], slack, factor)
+    order_c = np.argsort(safe, kind="mergesort")
+    n = query.shape[0]
+    qp = np.empty(n)
+    qlp = np.empty(n)
+    _kl_params(query, table, eps, qp, qlp)
+    top_d = np.full(k, np.inf)
+    top_i = np.full(k, -1, dtype=np.int64)
+    count = 0
+    computed = 0
+    for oi in range(c):
+        i = order_c[oi]
+        if count == k and safe[i] > top_d[k - 1]:
+            break
+        ref = ids[pos[picked[i]]]
+        d = _kl_pair(qp, qlp, bins[ref], table, eps)
+        computed += 1
+        count = _insert(top_d, top_i, count, d, ref)
+    for i in range(count):
+        out_ids[i] = top_i[i]
+        out_d[i] = top_d[i]
+    return count, m, computed
 
-    @numba.njit(cache=True, nogil=True)
-    def take_smallest(values: Any, m: Any, c: Any) -> Any:
-        """Positions of the ``c`` smallest of ``values[:m]``, ties in scan order."""
-        if m <= c:
-            return np.arange(m)
-        thr = np.partition(values[:m].copy(), c - 1)[c - 1]
-        out = np.empty(c, dtype=np.int64)
-        n = 0
-        for i in range(m):
-            if values[i] < thr:
-                out[n] = i
-                n += 1
-        for i in range(m):
-            if n >= c:
-                break
-            if values[i] == thr:
-                out[n] = i
-                n += 1
-        return out
 
-    @numba.njit(cache=True, nogil=True)
-    def approx_one(
-        query: Any,
-        zq: Any,
-        rq: Any,
-        qdepth: Any,
-        gate: Any,
-        centroids: Any,
-        offsets: Any,
-        Z: Any,
-        R: Any,
-        ids: Any,
-        depth: Any,
-        bins: Any,
-        table: Any,
-        eps: Any,
-        nprobe: Any,
-        cands: Any,
-        k: Any,
-        out_ids: Any,
-        out_d: Any,
-    ) -> Any:
-        n_lists = centroids.shape[0]
-        cd = np.empty(n_lists)
-        for lst in range(n_lists):
-            acc = 0.0
-            for t in range(zq.shape[0]):
-                d = zq[t] - centroids[lst, t]
-                acc += d * d
-            cd[lst] = acc
-        order = np.argsort(cd, kind="mergesort")
-        probe = min(nprobe, n_lists)
-        total = 0
-        for i in range(probe):
-            lst = order[i]
-            total += offsets[lst + 1] - offsets[lst]
-        bounds = np.empty(max(total, cands, 1))
-        pos = np.empty(bounds.shape[0], dtype=np.int64)
-        m = 0
-        gated = gate > 0.0
-        for i in range(n_lists):
-            # At least nprobe lists, and on until cands references passed the gate.
-            if i >= probe and m >= cands:
-                break
-            lst = order[i]
-            size = offsets[lst + 1] - offsets[lst]
-            if m + size > bounds.shape[0]:
-                grown = max(2 * bounds.shape[0], m + size)
-                nb = np.empty(grown)
-                npos = np.empty(grown, dtype=np.int64)
-                nb[:m] = bounds[:m]
-                npos[:m] = pos[:m]
-                bounds = nb
-                pos = npos
-            for j in range(offsets[lst], offsets[lst + 1]):
-                if gated and abs(depth[j] - qdepth) > gate:
-                    continue
-                dr = rq - R[j]
-                bounds[m] = sq_dist(zq, Z, j) + dr * dr
-                pos[m] = j
-                m += 1
-        if m == 0:
-            return 0, 0, 0
-        picked = take_smallest(bounds, m, cands)
-        c = picked.shape[0]
-        cand_ids = np.empty(c, dtype=np.int64)
-        for i in range(c):
-            cand_ids[i] = ids[pos[picked[i]]]
-        cand_ids.sort()
-        n = query.shape[0]
-        qp = np.empty(n)
-        qlp = np.empty(n)
-        kl_params(query, table, eps, qp, qlp)
-        cand_d = np.empty(c)
-        for i in range(c):
-            cand_d[i] = kl_pair(qp, qlp, bins[cand_ids[i]], table, eps)
-        best = np.argsort(cand_d, kind="mergesort")  # stable: ties stay in index order
-        found = min(k, c)
-        for i in range(found):
-            out_ids[i] = cand_ids[best[i]]
-            out_d[i] = cand_d[best[i]]
-        return found, m, c
+@numba.njit(cache=True, nogil=True)
+def _exact_one(
+    query: Any,
+    zq: Any,
+    rq: Any,
+    qdepth: Any,
+    gate: Any,
+    centroids: Any,
+    radius: Any,
+    rmin: Any,
+    rmax: Any,
+    offsets: Any,
+    Z: Any,
+    R: Any,
+    ids: Any,
+    depth: Any,
+    bins: Any,
+    table: Any,
+    eps: Any,
+    slack: Any,
+    factor: Any,
+    k: Any,
+    out_ids: Any,
+    out_d: Any,
+) -> Any:
+    n_lists = centroids.shape[0]
+    lb = np.empty(n_lists)
+    for lst in range(n_lists):
+        acc = 0.0
+        for t in range(zq.shape[0]):
+            d = zq[t] - centroids[lst, t]
+            acc += d * d
+        a = math.sqrt(acc) - radius[lst] - slack
+        a = a if a > 0.0 else 0.0
+        b = max(rmin[lst] - rq, rq - rmax[lst]) - slack
+        b = b if b > 0.0 else 0.0
+        lb[lst] = factor * (a * a + b * b)
+    order = np.argsort(lb, kind="mergesort")
+    n = query.shape[0]
+    qp = np.empty(n)
+    qlp = np.empty(n)
+    _kl_params(query, table, eps, qp, qlp)
+    top_d = np.full(k, np.inf)
+    top_i = np.full(k, -1, dtype=np.int64)
+    count = 0
+    scanned = 0
+    computed = 0
+    gated = gate > 0.0
+    for oi in range(n_lists):
+        lst = order[oi]
+        if count == k and lb[lst] > top_d[k - 1]:
+            break
+        for j in range(offsets[lst], offsets[lst + 1]):
+            if gated and abs(depth[j] - qdepth) > gate:
+                continue
+            scanned += 1
+            if count == k and _safe_bound(zq, rq, Z, R, j, slack, factor) > top_d[k - 1]:
+                continue
+            ref = ids[j]
+            d = _kl_pair(qp, qlp, bins[ref], table, eps)
+            computed += 1
+            count = _insert(top_d, top_i, count, d, ref)
+    for i in range(count):
+        out_ids[i] = top_i[i]
+        out_d[i] = top_d[i]
+    return count, scanned, computed
 
-    @numba.njit(cache=True, nogil=True)
-    def exact_one(
-        query: Any,
-        zq: Any,
-        rq: Any,
-        qdepth: Any,
-        gate: Any,
-        centroids: Any,
-        radius: Any,
-        rmin: Any,
-        rmax: Any,
-        offsets: Any,
-        Z: Any,
-        R: Any,
-        ids: Any,
-        depth: Any,
-        bins: Any,
-        table: Any,
-        eps: Any,
-        slack: Any,
-        factor: Any,
-        k: Any,
-        out_ids: Any,
-        out_d: Any,
-    ) -> Any:
-        n_lists = centroids.shape[0]
-        lb = np.empty(n_lists)
-        for lst in range(n_lists):
-            acc = 0.0
-            for t in range(zq.shape[0]):
-                d = zq[t] - centroids[lst, t]
-                acc += d * d
-            a = math.sqrt(acc) - radius[lst] - slack
-            a = a if a > 0.0 else 0.0
-            b = max(rmin[lst] - rq, rq - rmax[lst]) - slack
-            b = b if b > 0.0 else 0.0
-            lb[lst] = factor * (a * a + b * b)
-        order = np.argsort(lb, kind="mergesort")
-        n = query.shape[0]
-        qp = np.empty(n)
-        qlp = np.empty(n)
-        kl_params(query, table, eps, qp, qlp)
-        top_d = np.full(k, np.inf)
-        top_i = np.full(k, -1, dtype=np.int64)
-        count = 0
-        scanned = 0
-        computed = 0
-        gated = gate > 0.0
-        for oi in range(n_lists):
-            lst = order[oi]
-            if count == k and lb[lst] > top_d[k - 1]:
-                break
-            for j in range(offsets[lst], offsets[lst + 1]):
-                if gated and abs(depth[j] - qdepth) > gate:
-                    continue
-                scanned += 1
-                a = math.sqrt(sq_dist(zq, Z, j)) - slack
-                a = a if a > 0.0 else 0.0
-                b = abs(rq - R[j]) - slack
-                b = b if b > 0.0 else 0.0
-                bound = factor * (a * a + b * b)
-                if count == k and bound > top_d[k - 1]:
-                    continue
-                ref = ids[j]
-                d = kl_pair(qp, qlp, bins[ref], table, eps)
-                computed += 1
-                if count == k and (d > top_d[k - 1] or (d == top_d[k - 1] and ref > top_i[k - 1])):
-                    continue
-                # Insert (d, ref) into the sorted top list.
-                slot = count if count < k else k - 1
-                while slot > 0 and (
-                    top_d[slot - 1] > d or (top_d[slot - 1] == d and top_i[slot - 1] > ref)
-                ):
-                    top_d[slot] = top_d[slot - 1]
-                    top_i[slot] = top_i[slot - 1]
-                    slot -= 1
-                top_d[slot] = d
-                top_i[slot] = ref
-                if count < k:
-                    count += 1
-        for i in range(count):
-            out_ids[i] = top_i[i]
-            out_d[i] = top_d[i]
-        return count, scanned, computed
 
-    @numba.njit(cache=True, parallel=True)
-    def many(
-        queries: Any,
-        zqs: Any,
-        rqs: Any,
-        qdepths: Any,
-        gate: Any,
-        exact: Any,
-        centroids: Any,
-        radius: Any,
-        rmin: Any,
-        rmax: Any,
-        offsets: Any,
-        Z: Any,
-        R: Any,
-        ids: Any,
-        depth: Any,
-        bins: Any,
-        table: Any,
-        eps: Any,
-        slack: Any,
-        factor: Any,
-        nprobe: Any,
-        cands: Any,
-        k: Any,
-        out_ids: Any,
-        out_d: Any,
-        stats: Any,
-    ) -> None:
-        for qi in numba.prange(queries.shape[0]):
-            if exact:
-                f, s, c = exact_one(
-                    queries[qi],
-                    zqs[qi],
-                    rqs[qi],
-                    qdepths[qi],
-                    gate,
-                    centroids,
-                    radius,
-                    rmin,
-                    rmax,
-                    offsets,
-                    Z,
-                    R,
-                    ids,
-                    depth,
-                    bins,
-                    table,
-                    eps,
-                    slack,
-                    factor,
-                    k,
-                    out_ids[qi],
-                    out_d[qi],
-                )
-            else:
-                f, s, c = approx_one(
-                    queries[qi],
-                    zqs[qi],
-                    rqs[qi],
-                    qdepths[qi],
-                    gate,
-                    centroids,
-                    offsets,
-                    Z,
-                    R,
-                    ids,
-                    depth,
-                    bins,
-                    table,
-                    eps,
-                    nprobe,
-                    cands,
-                    k,
-                    out_ids[qi],
-                    out_d[qi],
-                )
-            stats[qi, 0] = f
-            stats[qi, 1] = s
-            stats[qi, 2] = c
-
-    return {
-        "kl_rows": kl_rows,
-        "approx_one": approx_one,
-        "exact_one": exact_one,
-        "many": many,
-    }
+@numba.njit(cache=True, parallel=True)
+def _many(
+    queries: Any,
+    zqs: Any,
+    rqs: Any,
+    qdepths: Any,
+    gate: Any,
+    exact: Any,
+    centroids: Any,
+    radius: Any,
+    rmin: Any,
+    rmax: Any,
+    offsets: Any,
+    Z: Any,
+    R: Any,
+    ids: Any,
+    depth: Any,
+    bins: Any,
+    table: Any,
+    eps: Any,
+    slack: Any,
+    factor: Any,
+    nprobe: Any,
+    cands: Any,
+    k: Any,
+    out_ids: Any,
+    out_d: Any,
+    stats: Any,
+) -> None:
+    for qi in numba.prange(queries.shape[0]):
+        if exact:
+            f, s, c = _exact_one(
+                queries[qi],
+                zqs[qi],
+                rqs[qi],
+                qdepths[qi],
+                gate,
+                centroids,
+                radius,
+                rmin,
+                rmax,
+                offsets,
+                Z,
+                R,
+                ids,
+                depth,
+                bins,
+                table,
+                eps,
+                slack,
+                factor,
+                k,
+                out_ids[qi],
+                out_d[qi],
+            )
+        else:
+            f, s, c = _approx_one(
+                queries[qi],
+                zqs[qi],
+                rqs[qi],
+                qdepths[qi],
+                gate,
+                centroids,
+                offsets,
+                Z,
+                R,
+                ids,
+                depth,
+                bins,
+                table,
+                eps,
+                slack,
+                factor,
+                nprobe,
+                cands,
+                k,
+                out_ids[qi],
+                out_d[qi],
+            )
+        stats[qi, 0] = f
+        stats[qi, 1] = s
+        stats[qi, 2] = c
 
 
 def kl_to_rows(
@@ -504,7 +523,7 @@ def kl_to_rows(
     if idx.size and (idx.min() < 0 or idx.max() >= refs.shape[0]):
         raise PerceptionInputError("row index out of range", field="rows")
     out = np.empty(idx.size)
-    _kernels()["kl_rows"](q[0], refs, idx, _log_table(), KL_EPSILON, out)
+    _kl_rows(q[0], refs, idx, _log_table(), KL_EPSILON, out)
     return out
 
 
@@ -922,7 +941,14 @@ class KLIndex:
         depth_m: float | None = None,
         depth_gate_m: float | None = None,
     ) -> Neighbours:
-        """The ``k`` nearest references of one descriptor, best first (ties by index)."""
+        """The ``k`` nearest references of one descriptor, best first (ties by index).
+
+        ``nprobe`` and ``candidates`` default to the index's settings. With
+        ``exact=True`` they are ignored and the answer is the exhaustive one. With
+        ``depth_gate_m`` only references with ``|depth - depth_m| <= depth_gate_m``
+        are considered (the index needs depths, the query a finite ``depth_m``).
+        Distances are the exact symmetric KL of :mod:`perception.metrics`.
+        """
         q = _as_u8_rows(query, "query", self.width)
         if q.shape[0] != 1:
             raise PerceptionInputError("expected a single query descriptor", field="query")
@@ -937,9 +963,8 @@ class KLIndex:
         zq, rq = self._compress(q)
         out_i = np.full(k, -1, dtype=np.int64)
         out_d = np.full(k, np.inf)
-        kern = _kernels()
         if exact:
-            found, scanned, reranked = kern["exact_one"](
+            found, scanned, reranked = _exact_one(
                 q[0],
                 zq[0],
                 float(rq[0]),
@@ -964,7 +989,7 @@ class KLIndex:
                 out_d,
             )
         else:
-            found, scanned, reranked = kern["approx_one"](
+            found, scanned, reranked = _approx_one(
                 q[0],
                 zq[0],
                 float(rq[0]),
@@ -979,6 +1004,8 @@ class KLIndex:
                 self._bins,
                 self._table,
                 KL_EPSILON,
+                BOUND_SLACK,
+                BOUND_FACTOR,
                 probe,
                 cands,
                 k,
@@ -998,7 +1025,11 @@ class KLIndex:
         depths_m: ArrayLike | None = None,
         depth_gate_m: float | None = None,
     ) -> NeighbourBatch:
-        """:meth:`query` for each row of ``queries``, in parallel; same answers."""
+        """:meth:`query` for each row of ``queries``, in parallel; the same answers.
+
+        ``depths_m`` (one per query) is needed with a depth gate. Rows are padded
+        with -1 / ``inf`` past ``counts``.
+        """
         qs = _as_u8_rows(queries, "queries", self.width)
         k, probe, cands, gate = self._query_args(k, nprobe, candidates, depth_gate_m)
         n_q = qs.shape[0]
@@ -1011,7 +1042,7 @@ class KLIndex:
         out_d = np.full((n_q, k), np.inf)
         stats = np.zeros((n_q, 3), dtype=np.int64)
         if n_q:
-            _kernels()["many"](
+            _many(
                 qs,
                 np.ascontiguousarray(zq),
                 np.ascontiguousarray(rq),

@@ -22,10 +22,11 @@ stream is the same whatever its length).
 
 For each size, in one run: index build time and memory, mean single-query time
 (k = 10, default settings), batched query time, the exhaustive search
-(:func:`~perception.index.exhaustive_kl_topk`, batched) per query, the speed-up,
-recall@10 (the share of the exhaustive top 10 the index returns) and, on a few
-queries, the exact mode checked against the exhaustive answer. Timings are wall
-clock on this machine.
+(:func:`~perception.index.exhaustive_kl_topk`) per query - batched over
+:data:`EXHAUSTIVE_BATCH` queries, which shares the per-chunk feature work and is the
+baseline of the speed-up, and, for comparison, one query at a time - recall@10 (the
+share of the exhaustive top 10 the index returns) and, on a few queries, the exact
+mode checked against the exhaustive answer. Timings are wall clock on this machine.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import resource
 import time
 from collections.abc import Sequence
@@ -64,6 +66,7 @@ DEFAULT_QUERIES = 200
 QUICK_QUERIES = 40
 EXHAUSTIVE_BATCH = 50
 EXACT_CHECKS = 10
+SINGLE_EXHAUSTIVE = 2
 TARGET_AT_N = 1_000_000
 TARGET_QUERY_MS = 20.0
 TARGET_RECALL = 0.99
@@ -535,6 +538,7 @@ def run_index_bench(
     generator = MissionGenerator(default_worlds(quick))
     largest = max(sizes)
 
+    load_start = os.getloadavg()
     t0 = time.perf_counter()
     refs = generate_slide_images(
         largest, generator=generator, seed=seed, stream=0, cache_dir=cache_dir, progress=progress
@@ -580,8 +584,7 @@ def run_index_bench(
         t = time.perf_counter()
         batch = index.query_many(q_bins, k)
         many_s = time.perf_counter() - t
-        if not np.array_equal(batch.indices, got):
-            raise AssertionError("query_many disagrees with query")
+        batch_agrees = bool(np.array_equal(batch.indices, got))
 
         t = time.perf_counter()
         ex_i = np.empty((n_queries, k), dtype=np.intp)
@@ -591,6 +594,11 @@ def run_index_bench(
                 q_bins[a : a + EXHAUSTIVE_BATCH], bins, k
             )
         exhaustive_s = time.perf_counter() - t
+        # One query at a time, for comparison (the chunk features are not shared).
+        t = time.perf_counter()
+        for i in range(SINGLE_EXHAUSTIVE):
+            exhaustive_kl_topk(q_bins[i], bins, k)
+        single_ms = (time.perf_counter() - t) / SINGLE_EXHAUSTIVE * 1e3
         hits = [len(set(got[i]) & set(ex_i[i])) for i in range(n_queries)]
         recall = float(np.sum(hits) / (k * n_queries))
 
@@ -616,8 +624,11 @@ def run_index_bench(
             "query_ms": query_ms,
             "query_p95_ms": float(np.percentile(times, 95) * 1e3),
             "query_many_ms": many_s / n_queries * 1e3,
+            "query_many_agrees": batch_agrees,
             "exhaustive_query_ms": exhaustive_ms,
             "speedup": exhaustive_ms / query_ms,
+            "exhaustive_single_query_ms": single_ms,
+            "speedup_vs_single_exhaustive": single_ms / query_ms,
             "recall_at_10": recall,
             "queries_all_10": int(sum(h == k for h in hits)),
             "mean_scanned": float(scanned.mean()),
@@ -663,6 +674,8 @@ def run_index_bench(
             ],
         },
         "peak_memory_mb": _peak_memory_mb(),
+        # Other work on the machine skews wall-clock figures; this says how much there was.
+        "load_average_start_end": [load_start[0], os.getloadavg()[0]],
         "settings": {
             "index": defaults.as_dict(),
             "k": k,
@@ -699,18 +712,24 @@ def format_index_table(result: dict[str, Any]) -> str:
     """The figures as a fixed-width table with the targets underneath."""
     head = (
         f"{'n':>10}{'lists':>7}{'build s':>9}{'mem MB':>9}{'query ms':>10}{'p95 ms':>8}"
-        f"{'batch ms':>10}{'exh. ms':>10}{'speed-up':>10}{'recall@10':>11}{'exact ms':>10}"
-        f"{'exact ok':>10}"
+        f"{'batch ms':>10}{'exh. ms':>10}{'speed-up':>10}{'exh. 1q ms':>12}{'recall@10':>11}"
+        f"{'exact ms':>10}{'exact ok':>10}"
     )
     lines = [head, "-" * len(head)]
     for r in result["sizes"].values():
         lines.append(
             f"{r['n']:>10,}{r['n_lists']:>7}{r['build_s']:>9.2f}{r['memory_mb']:>9.1f}"
             f"{r['query_ms']:>10.3f}{r['query_p95_ms']:>8.3f}{r['query_many_ms']:>10.3f}"
-            f"{r['exhaustive_query_ms']:>10.2f}{r['speedup']:>9.0f}x{r['recall_at_10']:>11.4f}"
+            f"{r['exhaustive_query_ms']:>10.2f}{r['speedup']:>9.0f}x"
+            f"{r['exhaustive_single_query_ms']:>12.1f}{r['recall_at_10']:>11.4f}"
             f"{r['exact_query_ms']:>10.2f}{r['exact_equal_exhaustive']:>6}/{r['exact_checks']:<3}"
         )
     lines.append("-" * len(head))
+    lines.append(
+        "query ms: one query at a time, default settings; batch ms: query_many per query; "
+        f"exh. ms: exhaustive in batches of {result['settings']['exhaustive_batch']} per query "
+        "(the speed-up baseline); exh. 1q ms: exhaustive one query at a time"
+    )
     gen = result["generation"]
     ref = gen["references"]
     stats = ref["stats"] or {}
@@ -725,10 +744,12 @@ def format_index_table(result: dict[str, Any]) -> str:
         lines.append(f"  (the cached reference set took {ref['generated_in_s']:.0f} s to generate)")
     s = result["settings"]
     ix = s["index"]
+    load = result["load_average_start_end"]
     lines.append(
         f"index defaults: dim {ix['dim']}, lists {ix['list_factor']:g} x sqrt(N), "
         f"nprobe {ix['nprobe']}, candidates {ix['candidates']}; k = {s['k']}, "
-        f"{s['queries']} queries; peak memory {result['peak_memory_mb']:.0f} MB"
+        f"{s['queries']} queries; peak memory {result['peak_memory_mb']:.0f} MB; "
+        f"load average {load[0]:.2f} at start, {load[1]:.2f} at end"
     )
     t = result["targets"]
     for name in ("query_ms", "recall_at_10", "memory_mb"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -270,7 +271,7 @@ def _field(excinfo: pytest.ExceptionInfo[PerceptionInputError]) -> str | None:
 def test_bad_inputs_are_refused_with_the_field(structured: tuple[np.ndarray, np.ndarray]) -> None:
     refs, queries = structured
     small = refs[:200]
-    cases = [
+    cases: list[tuple[Callable[[], object], str]] = [
         (lambda: KLIndex(small.astype(np.float64)), "descriptors"),
         (lambda: KLIndex(small.reshape(2, 100, 400)), "descriptors"),
         (lambda: KLIndex(np.zeros((3, 0), np.uint8)), "descriptors"),
@@ -288,7 +289,7 @@ def test_bad_inputs_are_refused_with_the_field(structured: tuple[np.ndarray, np.
         assert _field(excinfo) == name, name
     index = KLIndex(small, np.full(200, 20.0))
     no_depth = KLIndex(small)
-    queries_bad = [
+    queries_bad: list[tuple[Callable[[], object], str]] = [
         (lambda: index.query(queries[0][:300]), "query"),
         (lambda: index.query(queries[0].astype(np.int64)), "query"),
         (lambda: index.query(queries[:2]), "query"),

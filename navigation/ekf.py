@@ -1,0 +1,1017 @@
+"""The navigation filter: an EKF fusing the gyro, pressure depth, tilt and relative poses.
+
+:class:`NavigationFilter` is a typed wrapper around filterpy's
+``ExtendedKalmanFilter``: filterpy holds x (always an (n, 1) column) and P, its
+``predict`` propagates P with the Jacobian of :mod:`navigation.models` (``predict_x``
+is overridden to install the nonlinear prediction) and its Joseph-form ``update``
+applies every measurement. What the wrapper adds:
+
+* **Validation.** NaN or infinite readings, out-of-order IMU stamps and malformed
+  covariances are rejected and counted, never applied, so the estimate never turns
+  NaN. Measurement vectors are reshaped to columns before filterpy sees them (filterpy
+  turns the state into a matrix when handed a 1-D ``z``).
+* **Gates.** Each measurement's squared Mahalanobis distance ``y' S^-1 y`` is compared
+  with the chi-square quantile of its dimension (``FilterConfig.gates``); outliers
+  are rejected and counted in :attr:`NavigationFilter.stats`.
+* **Late measurements.** Everything applied within the last ``history_s`` seconds is
+  kept as an ordered log of events (IMU steps, tilt and thruster inputs, measurements,
+  clone operations), each with the state and covariance right after it. A measurement
+  stamped in the past is inserted at its own time: the filter goes back to the state
+  stored just before that time, applies it there (propagating the few milliseconds to
+  its stamp with the IMU sample that covers them) and replays every later event, IMU
+  steps and measurements alike, through the same code. The result is the one the
+  filter would have reached had the measurement arrived on time. A measurement stamped
+  after the latest IMU sample waits until the IMU catches up.
+* **Stochastic cloning** for relative poses (scan matching): see
+  :meth:`NavigationFilter.clone_pose` and :meth:`NavigationFilter.update_relative_pose`.
+
+Roll and pitch are inputs (the latest tilt sample), not states; see
+:mod:`navigation.models` for the state layout and the models.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right, insort
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, NonNegativeFloat
+from scipy.stats import chi2
+
+from hil.messages import DepthSample, ImuSample, ThrusterCommand, TiltSample
+from hil.sensors.config import ImuConfig, PressureConfig, SensorSuiteConfig
+from hil.vehicle import GRAVITY_MPS2, VehicleConfig
+from navigation.errors import NavigationError, NavigationInputError
+from navigation.models import (
+    N_STATE,
+    POSE_INDICES,
+    YAW,
+    MotionInputs,
+    MotionParams,
+    ProcessNoise,
+    Z,
+    depth_jacobian,
+    process_noise,
+    propagate,
+    relative_pose,
+    relative_pose_jacobians,
+    relative_pose_residual,
+    wrap_angle,
+)
+
+FloatArray = NDArray[np.float64]
+
+SENSORS = ("imu", "tilt", "command", "depth", "relative_pose")
+"""The names :attr:`NavigationFilter.stats` reports on."""
+
+MAX_GYRO_RADPS = 35.0  # 2000 deg/s, the largest range of MEMS gyros: beyond is garbage
+MAX_PITCH_RAD = math.radians(80.0)  # the Euler yaw rate divides by cos(pitch)
+_MAX_PENDING = 1000
+_PRUNE_CHUNK = 64
+_POSE = list(POSE_INDICES)
+
+
+def depth_sigma_m(pressure: PressureConfig) -> float:
+    """1-sigma depth noise of a pressure sensor: its white noise and its quantisation."""
+    var_pa = pressure.noise_pa**2 + pressure.quantisation_pa**2 / 12.0
+    return math.sqrt(var_pa) / (pressure.density_kgm3 * GRAVITY_MPS2)
+
+
+_IMU_DEFAULTS = ImuConfig()
+_DEPTH_SIGMA_DEFAULT = depth_sigma_m(PressureConfig())
+
+
+class GateConfig(BaseModel):
+    """Chi-square quantiles of the Mahalanobis gates; ``None`` switches a gate off."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    depth: float | None = Field(0.997, gt=0, lt=1, description="quantile, 1 dof")
+    relative_pose: float | None = Field(0.997, gt=0, lt=1, description="quantile, 3 dof")
+
+
+class InitialUncertainty(BaseModel):
+    """1-sigma uncertainty of the initial state.
+
+    x, y and yaw are not observable in absolute terms here (no GPS, no compass): the
+    start pose defines the map frame, so their defaults are small. Depth is unknown
+    until the first pressure reading, hence large (it also keeps the depth gate from
+    locking the first reading out).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    position_m: float = Field(0.1, ge=0, description="x and y")
+    depth_m: float = Field(100.0, ge=0, description="z")
+    yaw_rad: float = Field(0.01, ge=0)
+    velocity_mps: float = Field(0.2, ge=0, description="u, v and w")
+    yaw_rate_radps: float = Field(0.05, ge=0)
+    gyro_bias_radps: float = Field(_IMU_DEFAULTS.gyro_bias_initial, ge=0)
+
+
+class FilterConfig(BaseModel):
+    """Noise densities, initial uncertainty, gates and bookkeeping of the filter.
+
+    Defaults follow the cheap sensors of :mod:`hil.sensors.config` (use
+    :meth:`from_sensors` for other parts): gyro white noise 8.7e-5 rad/s/sqrt(Hz) and
+    bias walk 8.7e-6 rad/s/sqrt(s); depth noise 2.1 mm from 20 Pa of noise and 20 Pa
+    quantisation in fresh water. The velocity densities are tuning: without a DVL
+    nothing measures u and v directly, so they say how fast the velocity may change
+    between relative-pose fixes.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gyro_noise_density: float = Field(
+        _IMU_DEFAULTS.gyro_noise_density, ge=0, description="rad/s/sqrt(Hz)"
+    )
+    gyro_bias_walk: float = Field(_IMU_DEFAULTS.gyro_bias_walk, ge=0, description="rad/s/sqrt(s)")
+    depth_noise_m: float = Field(_DEPTH_SIGMA_DEFAULT, gt=0, description="1 sigma")
+    velocity_noise_density: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = Field(
+        (0.1, 0.05, 0.05), description="u, v, w of the damped random walk, m/s/sqrt(s)"
+    )
+    velocity_damping_time_s: float = Field(
+        10.0, gt=0, description="time constant of the damped random walk"
+    )
+    position_noise_density: float = Field(0.005, ge=0, description="m/sqrt(s)")
+    thruster_model: bool = Field(
+        False, description="drive u, v, w by the thruster commands and the vehicle's drag"
+    )
+    thruster_noise_density: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = Field(
+        (0.03, 0.03, 0.03), description="u, v, w model error of the thruster model, m/s/sqrt(s)"
+    )
+    vehicle: VehicleConfig = VehicleConfig()
+    velocity_frame: Literal["level", "body"] = Field(
+        "level", description="u, v, w in the level yaw-turned frame (as hil.vehicle) or body"
+    )
+    initial: InitialUncertainty = InitialUncertainty()
+    gates: GateConfig = GateConfig()
+    history_s: float = Field(
+        12.0, gt=0, le=300, description="how late a measurement (or a clone) may come"
+    )
+    max_clones: int = Field(4, ge=1, le=64)
+    max_step_s: float = Field(
+        0.05, gt=0, le=1.0, description="longer IMU gaps are integrated in steps of this"
+    )
+
+    @classmethod
+    def from_sensors(cls, sensors: SensorSuiteConfig, **overrides: Any) -> FilterConfig:
+        """The defaults, with the gyro and depth noise of ``sensors``; then ``overrides``."""
+        initial = InitialUncertainty(gyro_bias_radps=sensors.imu.gyro_bias_initial)
+        values: dict[str, Any] = {
+            "gyro_noise_density": sensors.imu.gyro_noise_density,
+            "gyro_bias_walk": sensors.imu.gyro_bias_walk,
+            "depth_noise_m": depth_sigma_m(sensors.pressure),
+            "initial": initial,
+        }
+        values.update(overrides)
+        return cls(**values)
+
+    def motion_params(self) -> MotionParams:
+        if self.thruster_model:
+            return MotionParams.from_vehicle(
+                self.vehicle,
+                velocity_model="thruster",
+                velocity_frame=self.velocity_frame,
+                damping_time_s=self.velocity_damping_time_s,
+            )
+        return MotionParams(
+            velocity_model="random_walk",
+            velocity_frame=self.velocity_frame,
+            damping_time_s=self.velocity_damping_time_s,
+        )
+
+    def process_noise(self) -> ProcessNoise:
+        return ProcessNoise(
+            gyro_noise_density=self.gyro_noise_density,
+            gyro_bias_walk=self.gyro_bias_walk,
+            velocity_noise_density=(
+                self.thruster_noise_density if self.thruster_model else self.velocity_noise_density
+            ),
+            position_noise_density=self.position_noise_density,
+        )
+
+    def initial_covariance(self) -> FloatArray:
+        i = self.initial
+        sig = (
+            i.position_m,
+            i.position_m,
+            i.depth_m,
+            i.yaw_rad,
+            i.velocity_mps,
+            i.velocity_mps,
+            i.velocity_mps,
+            i.yaw_rate_radps,
+            i.gyro_bias_radps,
+        )
+        return np.diag(np.square(np.array(sig, dtype=np.float64)))
+
+
+class Outcome(StrEnum):
+    """What became of one input."""
+
+    ACCEPTED = "accepted"
+    REJECTED_GATE = "rejected_gate"  # failed its Mahalanobis gate
+    REJECTED_INVALID = "rejected_invalid"  # NaN, inf, out of range, bad covariance
+    REJECTED_TIME = "rejected_time"  # older than the history, out of order, or too far ahead
+    DEFERRED = "deferred"  # stamped after the latest IMU sample: applied when it is reached
+
+
+@dataclass(frozen=True)
+class SensorStats:
+    """Counts for one sensor. Deferred inputs are counted once they are applied."""
+
+    accepted: int = 0
+    rejected_gate: int = 0
+    rejected_invalid: int = 0
+    rejected_time: int = 0
+
+    @property
+    def rejected(self) -> int:
+        return self.rejected_gate + self.rejected_invalid + self.rejected_time
+
+
+class Pose(NamedTuple):
+    """Position (world, z up), yaw, and roll and pitch as last reported by the tilt sensor."""
+
+    x: float
+    y: float
+    z: float
+    yaw: float
+    roll: float
+    pitch: float
+
+
+# -- the event log ---------------------------------------------------------------------
+
+EventKey = tuple[int, int, int]  # (stamp_ns, 0 for IMU steps else 1, arrival number)
+
+
+@dataclass(frozen=True, slots=True)
+class _Snapshot:
+    t_ns: int
+    x: FloatArray
+    P: FloatArray
+    clones: tuple[tuple[int, int], ...]  # (clone id, stamp) in state order
+    tilt: tuple[float, float]
+    command: tuple[float, float, float]
+
+
+@dataclass(slots=True, eq=False)
+class _Event:
+    key: EventKey
+    snapshot: _Snapshot | None = field(default=None, init=False)
+
+
+@dataclass(slots=True, eq=False)
+class _Init(_Event):
+    pass
+
+
+@dataclass(slots=True, eq=False)
+class _Imu(_Event):
+    gyro: tuple[float, float, float]
+
+
+@dataclass(slots=True, eq=False)
+class _Tilt(_Event):
+    roll: float
+    pitch: float
+
+
+@dataclass(slots=True, eq=False)
+class _Command(_Event):
+    demand: tuple[float, float, float]
+
+
+@dataclass(slots=True, eq=False)
+class _Depth(_Event):
+    depth_m: float
+    outcome: Outcome | None = field(default=None, init=False)
+
+
+@dataclass(slots=True, eq=False)
+class _Clone(_Event):
+    clone_id: int
+
+
+@dataclass(slots=True, eq=False)
+class _Drop(_Event):
+    clone_id: int
+
+
+@dataclass(slots=True, eq=False)
+class _RelPose(_Event):
+    clone_a: int
+    clone_b: int | None
+    z: FloatArray  # (3, 1)
+    R: FloatArray  # (3, 3)
+    outcome: Outcome | None = field(default=None, init=False)
+
+
+def _key_of(event: _Event) -> EventKey:
+    return event.key
+
+
+def _stamp_of(event: _Event) -> int:
+    return event.key[0]
+
+
+def _given(_x: object, value: FloatArray) -> FloatArray:
+    """filterpy's HJacobian / Hx callback: the value computed beforehand."""
+    return value
+
+
+class _StateContainer(ExtendedKalmanFilter):  # type: ignore[misc]
+    """filterpy's EKF with the nonlinear prediction installed by ``predict_x``.
+
+    ``predict(u=x_next)`` sets x to the model's prediction and P to F P F' + Q with
+    the F and Q set just before.
+    """
+
+    def predict_x(self, u: Any = 0) -> None:
+        self.x = u
+
+
+def _container(x: FloatArray, P: FloatArray) -> _StateContainer:
+    kf = _StateContainer(dim_x=x.shape[0], dim_z=1)
+    kf.x = x
+    kf.P = P
+    return kf
+
+
+class NavigationFilter:
+    """The EKF of one dive. Feed it messages in (roughly) time order.
+
+    ``x0`` is the initial core state (default zeros; z is unknown until the first
+    depth reading, see :class:`InitialUncertainty`); the filter's clock starts at
+    ``stamp_ns`` or, if not given, at the first IMU sample.
+
+    Update methods return an :class:`Outcome`; rejected inputs are counted in
+    :attr:`stats` and leave the estimate untouched. Misuse (a wrong shape, an unknown
+    clone) raises :class:`~navigation.errors.NavigationInputError`.
+    """
+
+    def __init__(
+        self,
+        config: FilterConfig,
+        *,
+        x0: ArrayLike | None = None,
+        stamp_ns: int | None = None,
+    ) -> None:
+        self.config = config
+        self._params = config.motion_params()
+        self._noise = config.process_noise()
+        gates = config.gates
+        self._gate_depth = None if gates.depth is None else float(chi2.ppf(gates.depth, 1))
+        self._gate_rel = (
+            None if gates.relative_pose is None else float(chi2.ppf(gates.relative_pose, 3))
+        )
+        self._depth_R = np.array([[config.depth_noise_m**2]])
+        self._history_ns = round(config.history_s * 1e9)
+        self._max_step_s = config.max_step_s
+
+        x = np.zeros(N_STATE) if x0 is None else np.asarray(x0, dtype=np.float64).reshape(-1)
+        if x.shape != (N_STATE,) or not np.all(np.isfinite(x)):
+            raise NavigationInputError(
+                f"x0 must be {N_STATE} finite numbers", field="x0", value=x.shape
+            )
+        x = x.copy()
+        x[YAW] = wrap_angle(float(x[YAW]))
+        P0 = config.initial_covariance()
+        self._check_shapes(x, P0)
+        self._kf = _container(x.reshape(N_STATE, 1), P0)
+
+        self._t: int | None = None
+        self._clones: list[tuple[int, int]] = []
+        self._tilt: tuple[float, float] = (0.0, 0.0)
+        self._command: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._events: list[_Event] = []
+        self._pending: list[_Depth] = []
+        self._seq = 0
+        self._next_clone_id = 1
+        self._counts: dict[str, dict[Outcome, int]] = {s: {} for s in SENSORS}
+        self._numerical_faults = 0
+        self._eye: dict[int, FloatArray] = {}
+        self._depth_H: dict[int, FloatArray] = {}
+        self._q_cache: tuple[float, int, FloatArray] | None = None
+        if stamp_ns is not None:
+            self._start(int(stamp_ns))
+
+    # -- accessors ---------------------------------------------------------------------
+
+    @property
+    def x(self) -> FloatArray:
+        """The state, shape (n,): the core (see :mod:`navigation.models`), then each clone's
+        (x, y, yaw) in :attr:`clone_ids` order. A copy."""
+        x: FloatArray = self._kf.x
+        return x[:, 0].copy()
+
+    @property
+    def P(self) -> FloatArray:  # noqa: N802 - the textbook symbol
+        """The covariance of :attr:`x`, shape (n, n). A copy."""
+        P: FloatArray = self._kf.P
+        return P.copy()
+
+    @property
+    def stamp_ns(self) -> int | None:
+        """Time of the estimate (the latest IMU sample), ``None`` before the start."""
+        return self._events[-1].key[0] if self._events else None
+
+    @property
+    def history_start_ns(self) -> int | None:
+        """The oldest stamp a late measurement or a clone may still have."""
+        return self._events[0].key[0] if self._events else None
+
+    @property
+    def clone_ids(self) -> tuple[int, ...]:
+        return tuple(c for c, _ in self._clones)
+
+    @property
+    def pending(self) -> int:
+        """Measurements waiting for the IMU to reach their stamp."""
+        return len(self._pending)
+
+    @property
+    def numerical_faults(self) -> int:
+        """Steps whose result was not finite and were undone (should stay 0)."""
+        return self._numerical_faults
+
+    @property
+    def stats(self) -> dict[str, SensorStats]:
+        """Accepted and rejected counts per sensor (see :data:`SENSORS`)."""
+        out = {}
+        for sensor, counts in self._counts.items():
+            out[sensor] = SensorStats(
+                accepted=counts.get(Outcome.ACCEPTED, 0),
+                rejected_gate=counts.get(Outcome.REJECTED_GATE, 0),
+                rejected_invalid=counts.get(Outcome.REJECTED_INVALID, 0),
+                rejected_time=counts.get(Outcome.REJECTED_TIME, 0),
+            )
+        return out
+
+    def pose(self) -> Pose:
+        """x, y, z, yaw of the estimate; roll and pitch of the latest tilt sample."""
+        x: FloatArray = self._kf.x
+        return Pose(
+            float(x[0, 0]),
+            float(x[1, 0]),
+            float(x[Z, 0]),
+            float(x[YAW, 0]),
+            self._tilt[0],
+            self._tilt[1],
+        )
+
+    def clone_estimate(self, clone_id: int) -> tuple[FloatArray, FloatArray]:
+        """(x, y, yaw) of a clone and its 3x3 covariance."""
+        idx = self._pose_columns(clone_id)
+        if idx is None:
+            raise NavigationInputError("no such clone", field="clone_id", value=clone_id)
+        x: FloatArray = self._kf.x
+        P: FloatArray = self._kf.P
+        return x[idx, 0].copy(), P[np.ix_(idx, idx)].copy()
+
+    def nees(self, true_state: ArrayLike, indices: Sequence[int] | None = None) -> float:
+        """Normalised estimation error squared of the core state against the truth.
+
+        ``true_state`` has the core layout (``N_STATE`` entries); ``indices`` restricts
+        the comparison (e.g. to what is observable). The yaw error is wrapped. Averaged
+        over runs it should be near the number of indices for a consistent filter.
+        """
+        t = np.asarray(true_state, dtype=np.float64).reshape(-1)
+        if t.shape != (N_STATE,):
+            raise NavigationInputError(
+                f"true_state must have {N_STATE} entries", field="true_state", value=t.shape
+            )
+        idx = list(range(N_STATE)) if indices is None else [int(i) for i in indices]
+        if not idx or any(not 0 <= i < N_STATE for i in idx):
+            raise NavigationInputError("indices must be core-state indices", value=idx)
+        x: FloatArray = self._kf.x
+        P: FloatArray = self._kf.P
+        e = t[idx] - x[idx, 0]
+        for k, i in enumerate(idx):
+            if i == YAW:
+                e[k] = wrap_angle(float(e[k]))
+        try:
+            return float(e @ np.linalg.solve(P[np.ix_(idx, idx)], e))
+        except np.linalg.LinAlgError as exc:
+            raise NavigationInputError(
+                "the covariance of these indices is singular; pass observable ones",
+                field="indices",
+                value=idx,
+            ) from exc
+
+    # -- inputs ------------------------------------------------------------------------
+
+    def predict_imu(self, sample: ImuSample) -> Outcome:
+        """Propagate to the sample's stamp with its gyro reading (held since the last one).
+
+        The first sample only starts the clock (when the constructor did not). Samples
+        at or before the current stamp are rejected; the accelerometer is not used.
+        """
+        stamp = int(sample.stamp_ns)
+        g = np.asarray(sample.gyro_radps, dtype=np.float64)
+        if g.shape != (3,):
+            raise NavigationInputError(
+                "gyro_radps must have 3 entries", field="gyro_radps", value=g.shape
+            )
+        gx, gy, gz = g.tolist()
+        if not (
+            math.isfinite(gx)
+            and math.isfinite(gy)
+            and math.isfinite(gz)
+            and max(abs(gx), abs(gy), abs(gz)) <= MAX_GYRO_RADPS
+        ):
+            return self._count("imu", Outcome.REJECTED_INVALID)
+        if not self._events:
+            self._start(stamp)
+            return self._count("imu", Outcome.ACCEPTED)
+        if stamp <= self._events[-1].key[0]:
+            return self._count("imu", Outcome.REJECTED_TIME)
+        imu = _Imu((stamp, 0, self._next_seq()), (gx, gy, gz))
+        events = self._events
+        start = len(events)
+        if self._pending and self._pending[0].key[0] <= stamp:
+            batch: list[_Event] = [imu]
+            while self._pending and self._pending[0].key[0] <= stamp:
+                batch.append(self._pending.pop(0))
+            batch.sort(key=_key_of)
+            events.extend(batch)
+        else:
+            events.append(imu)
+        self._run(start)
+        self._prune()
+        return self._count("imu", Outcome.ACCEPTED)
+
+    def update_depth(self, sample: DepthSample) -> Outcome:
+        """Apply a depth reading at its stamp (late ones by replay, early ones deferred)."""
+        depth = float(sample.depth_m)
+        if not math.isfinite(depth):
+            return self._count("depth", Outcome.REJECTED_INVALID)
+        event = _Depth((int(sample.stamp_ns), 1, self._next_seq()), depth)
+        if not self._events or event.key[0] > self._events[-1].key[0]:
+            return self._defer(event)
+        return self._insert(event, "depth")
+
+    def set_tilt(self, sample: TiltSample) -> Outcome:
+        """Use roll and pitch from now on (whatever the stamp: they change slowly)."""
+        roll, pitch = float(sample.roll_rad), float(sample.pitch_rad)
+        if not (
+            math.isfinite(roll)
+            and math.isfinite(pitch)
+            and abs(roll) <= math.pi
+            and abs(pitch) <= MAX_PITCH_RAD
+        ):
+            return self._count("tilt", Outcome.REJECTED_INVALID)
+        if not self._events:
+            self._tilt = (roll, pitch)
+        else:
+            self._append(_Tilt((self._events[-1].key[0], 1, self._next_seq()), roll, pitch))
+        return self._count("tilt", Outcome.ACCEPTED)
+
+    def update_tilt(self, sample: TiltSample) -> Outcome:
+        """Alias of :meth:`set_tilt` (tilt is an input of the models, not a state)."""
+        return self.set_tilt(sample)
+
+    def set_command(self, command: ThrusterCommand) -> Outcome:
+        """Use these thruster demands from now on (thruster velocity model only)."""
+        demand = (float(command.surge), float(command.sway), float(command.heave))
+        if not all(math.isfinite(d) for d in demand):
+            return self._count("command", Outcome.REJECTED_INVALID)
+        clipped = (
+            min(1.0, max(-1.0, demand[0])),
+            min(1.0, max(-1.0, demand[1])),
+            min(1.0, max(-1.0, demand[2])),
+        )
+        if not self._events:
+            self._command = clipped
+        else:
+            self._append(_Command((self._events[-1].key[0], 1, self._next_seq()), clipped))
+        return self._count("command", Outcome.ACCEPTED)
+
+    # -- stochastic cloning ------------------------------------------------------------
+
+    def clone_pose(self, stamp_ns: int | None = None) -> int:
+        """Append a copy of the planar pose (x, y, yaw) at ``stamp_ns`` to the state.
+
+        The copy enters with the full covariance: its own block equals the pose's and
+        its cross-covariance with every other state is the pose's, so it stays
+        correlated with the vehicle's state as that evolves (the clone itself is
+        static: F is the identity on it, no process noise). ``stamp_ns`` defaults to
+        now; a past stamp (within the history) is cloned by going back to that time
+        and replaying, so the cross-covariances are the ones the filter had then,
+        carried forward. Returns the clone's id.
+        """
+        if not self._events:
+            raise NavigationInputError("the filter has not started (no IMU sample yet)")
+        now = self._events[-1].key[0]
+        stamp = now if stamp_ns is None else int(stamp_ns)
+        if stamp > now:
+            raise NavigationInputError(
+                "cannot clone a pose after the latest IMU sample", field="stamp_ns", value=stamp
+            )
+        if stamp < self._events[0].key[0]:
+            raise NavigationInputError(
+                "stamp is older than the history (raise history_s)",
+                field="stamp_ns",
+                value=stamp,
+            )
+        if len(self._clones) >= self.config.max_clones:
+            raise NavigationInputError(
+                f"already {len(self._clones)} clones (max_clones); drop one first",
+                field="max_clones",
+            )
+        clone_id = self._next_clone_id
+        self._next_clone_id += 1
+        event = _Clone((stamp, 1, self._next_seq()), clone_id)
+        self._place(event)
+        return clone_id
+
+    def update_relative_pose(
+        self, clone_a: int, clone_b: int | None, z: ArrayLike, R: ArrayLike
+    ) -> Outcome:
+        """Apply a relative pose between two cloned poses (or a clone and the current one).
+
+        ``z`` = (dx, dy, dyaw): pose b in the frame of pose a (see
+        :func:`navigation.models.relative_pose`), ``R`` its 3x3 covariance. ``clone_b``
+        ``None`` means the current pose. The update is applied now: the clones are
+        static states, so nothing is gained by applying it earlier.
+
+        Why cloning is consistent. Scan matching measures the motion between the two
+        reference times only. Both poses carry the drift accumulated up to time a,
+        and the current state is correlated with both. Applying the measurement as an
+        absolute fix, ``pose_b = pose_a_estimate (+) z`` with covariance ``R``, ignores
+        pose a's own uncertainty and its correlation with pose b: the filter would
+        claim to know pose b to within ``R`` although nothing has observed the drift up
+        to a; consecutive fixes would reuse the same information again and again, and
+        the covariance ends up far below the real error (the NEES grows).
+        With pose a kept in the state together with its cross-covariances, the
+        measurement is an ordinary EKF update of the joint Gaussian: the innovation
+        covariance ``Ja Paa Ja' + Jb Pbb Jb' + Ja Pab Jb' + Jb Pba Ja' + R`` only
+        contains the uncertainty of the motion between a and b, and the correction
+        reaches the velocity, the bias and the current pose through the correlations.
+        For a linear model this is exactly the batch (least-squares) solution over the
+        states at both times.
+        """
+        if not self._events:
+            raise NavigationInputError("the filter has not started (no IMU sample yet)")
+        zz = np.asarray(z, dtype=np.float64)
+        RR = np.asarray(R, dtype=np.float64)
+        if zz.shape not in ((3,), (3, 1)):
+            raise NavigationInputError("z must be (3,) or (3, 1)", field="z", value=zz.shape)
+        if RR.shape != (3, 3):
+            raise NavigationInputError("R must be 3x3", field="R", value=RR.shape)
+        for clone in (clone_a, clone_b):
+            if clone is not None and self._pose_columns(clone) is None:
+                raise NavigationInputError("no such clone", field="clone", value=clone)
+        if clone_a == clone_b:
+            raise NavigationInputError("a relative pose needs two different poses")
+        if not (np.all(np.isfinite(zz)) and np.all(np.isfinite(RR))):
+            return self._count("relative_pose", Outcome.REJECTED_INVALID)
+        if np.abs(RR - RR.T).max() > 1e-9 * np.abs(RR).max():
+            return self._count("relative_pose", Outcome.REJECTED_INVALID)
+        try:
+            np.linalg.cholesky(RR)
+        except np.linalg.LinAlgError:
+            return self._count("relative_pose", Outcome.REJECTED_INVALID)
+        event = _RelPose(
+            (self._events[-1].key[0], 1, self._next_seq()),
+            clone_a,
+            clone_b,
+            zz.reshape(3, 1).copy(),
+            0.5 * (RR + RR.T),
+        )
+        self._append(event)
+        assert event.outcome is not None
+        return event.outcome
+
+    def drop_clone(self, clone_id: int) -> None:
+        """Remove a clone (and its rows and columns of P) from the state."""
+        if not self._events or self._pose_columns(clone_id) is None:
+            raise NavigationInputError("no such clone", field="clone_id", value=clone_id)
+        self._append(_Drop((self._events[-1].key[0], 1, self._next_seq()), clone_id))
+
+    # -- the event log -----------------------------------------------------------------
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def _count(self, sensor: str, outcome: Outcome) -> Outcome:
+        counts = self._counts[sensor]
+        counts[outcome] = counts.get(outcome, 0) + 1
+        return outcome
+
+    def _set_outcome(self, event: _Depth | _RelPose, sensor: str, outcome: Outcome) -> None:
+        """Record an event's outcome; on replay a changed decision moves the count."""
+        if event.outcome == outcome:
+            return
+        counts = self._counts[sensor]
+        if event.outcome is not None:
+            counts[event.outcome] -= 1
+        counts[outcome] = counts.get(outcome, 0) + 1
+        event.outcome = outcome
+
+    def _start(self, stamp: int) -> None:
+        self._t = stamp
+        init = _Init((stamp, -1, self._next_seq()))
+        init.snapshot = self._snap()
+        self._events = [init]
+        ready: list[_Event] = []
+        waiting: list[_Depth] = []
+        for event in self._pending:
+            if event.key[0] < stamp:
+                self._count("depth", Outcome.REJECTED_TIME)
+            elif event.key[0] == stamp:
+                ready.append(event)
+            else:
+                waiting.append(event)
+        self._pending = waiting
+        if ready:
+            self._events.extend(ready)
+            self._run(1)
+
+    def _defer(self, event: _Depth) -> Outcome:
+        too_far = bool(self._events) and (event.key[0] > self._events[-1].key[0] + self._history_ns)
+        if too_far or len(self._pending) >= _MAX_PENDING:
+            return self._count("depth", Outcome.REJECTED_TIME)
+        insort(self._pending, event, key=_key_of)
+        return Outcome.DEFERRED
+
+    def _append(self, event: _Event) -> None:
+        """Apply an event stamped now (its key sorts after every logged one)."""
+        self._events.append(event)
+        self._run(len(self._events) - 1)
+        self._prune()
+
+    def _place(self, event: _Event) -> bool:
+        """Apply an event at its place in the log, replaying what follows it.
+
+        Returns False when it is older than the history (nothing is changed).
+        """
+        events = self._events
+        if event.key > events[-1].key:
+            self._append(event)
+            return True
+        i = bisect_right(events, event.key, key=_key_of)
+        if i == 0:
+            return False
+        events.insert(i, event)
+        previous = events[i - 1].snapshot
+        if previous is None:
+            raise NavigationError("event log without a snapshot")
+        self._restore(previous)
+        self._run(i)
+        return True
+
+    def _insert(self, event: _Depth, sensor: str) -> Outcome:
+        if not self._place(event):
+            return self._count(sensor, Outcome.REJECTED_TIME)
+        assert event.outcome is not None
+        return event.outcome
+
+    def _prune(self) -> None:
+        events = self._events
+        if len(events) <= _PRUNE_CHUNK:
+            return
+        horizon = events[-1].key[0] - self._history_ns
+        if events[_PRUNE_CHUNK].key[0] > horizon:
+            return
+        k = bisect_right(events, horizon, key=_stamp_of) - 1  # last event at or before it
+        if k > 0:
+            del events[:k]
+
+    def _run(self, start: int) -> None:
+        """Apply events[start:] in order to the current state, storing each result."""
+        events = self._events
+        for i in range(start, len(events)):
+            event = events[i]
+            self._apply(event, i)
+            event.snapshot = self._snap()
+
+    def _snap(self) -> _Snapshot:
+        assert self._t is not None
+        x: FloatArray = self._kf.x
+        P: FloatArray = self._kf.P
+        return _Snapshot(
+            self._t, x.copy(), P.copy(), tuple(self._clones), self._tilt, self._command
+        )
+
+    def _restore(self, snapshot: _Snapshot) -> None:
+        n = snapshot.x.shape[0]
+        if self._kf.dim_x != n:
+            self._kf = _container(snapshot.x.copy(), snapshot.P.copy())
+        else:
+            self._kf.x = snapshot.x.copy()
+            self._kf.P = snapshot.P.copy()
+        self._t = snapshot.t_ns
+        self._clones = list(snapshot.clones)
+        self._tilt = snapshot.tilt
+        self._command = snapshot.command
+
+    def _apply(self, event: _Event, index: int) -> None:
+        assert self._t is not None
+        if isinstance(event, _Imu):
+            self._propagate(event.key[0], event.gyro)
+            return
+        if event.key[0] > self._t:
+            self._propagate(event.key[0], self._gyro_after(index))
+        if isinstance(event, _Depth):
+            self._set_outcome(event, "depth", self._update_depth(event.depth_m))
+        elif isinstance(event, _Tilt):
+            self._tilt = (event.roll, event.pitch)
+        elif isinstance(event, _Command):
+            self._command = event.demand
+        elif isinstance(event, _Clone):
+            self._augment(event.clone_id, event.key[0])
+        elif isinstance(event, _Drop):
+            self._remove(event.clone_id)
+        elif isinstance(event, _RelPose):
+            self._set_outcome(event, "relative_pose", self._update_relative(event))
+
+    def _gyro_after(self, index: int) -> tuple[float, float, float]:
+        """The gyro reading of the IMU sample covering the stamp of events[index]."""
+        events = self._events
+        for j in range(index + 1, len(events)):
+            event = events[j]
+            if isinstance(event, _Imu):
+                return event.gyro
+        raise NavigationError("an event after the latest IMU sample reached the log")
+
+    # -- filter steps ------------------------------------------------------------------
+
+    def _propagate(self, to_ns: int, gyro: tuple[float, float, float]) -> None:
+        assert self._t is not None
+        dt_total = (to_ns - self._t) * 1e-9
+        if dt_total <= 0.0:
+            return
+        steps = max(1, math.ceil(dt_total / self._max_step_s - 1e-9))
+        dt = dt_total / steps
+        inputs = MotionInputs(gyro[0], gyro[1], gyro[2], *self._tilt, *self._command)
+        for _ in range(steps):
+            self._predict_step(inputs, dt)
+        self._t = to_ns
+
+    def _predict_step(self, inputs: MotionInputs, dt: float) -> None:
+        kf = self._kf
+        x: FloatArray = kf.x
+        P: FloatArray = kf.P
+        n = x.shape[0]
+        core, F_core = propagate(x[:N_STATE, 0], inputs, dt, self._params)
+        x_next = x.copy()
+        x_next[:N_STATE, 0] = core
+        if n == N_STATE:
+            F = F_core
+        else:
+            F = self._identity(n).copy()
+            F[:N_STATE, :N_STATE] = F_core
+        kf.F = F
+        kf.Q = self._process_noise(dt, n)
+        kf.predict(u=x_next)
+        if not (np.isfinite(kf.P).all() and np.isfinite(kf.x).all()):
+            kf.x, kf.P = x, P
+            self._numerical_faults += 1
+
+    def _kalman_update(
+        self,
+        z: FloatArray,
+        hx: FloatArray,
+        H: FloatArray,
+        R: FloatArray,
+        threshold: float | None,
+        residual: Callable[[FloatArray, FloatArray], FloatArray],
+    ) -> Outcome:
+        """Gate, then filterpy's Joseph-form update; z and hx are (m, 1) columns."""
+        kf = self._kf
+        m = z.shape[0]
+        if z.shape != (m, 1) or hx.shape != (m, 1) or H.shape != (m, kf.dim_x):
+            raise NavigationError(f"update shapes z {z.shape}, hx {hx.shape}, H {H.shape}")
+        x_old: FloatArray = kf.x
+        P_old: FloatArray = kf.P
+        if threshold is not None:
+            y = residual(z, hx)
+            S = H @ P_old @ H.T + R
+            if m == 1:
+                d2 = float(y[0, 0] ** 2 / S[0, 0])
+            else:
+                d2 = float((y.T @ np.linalg.solve(S, y))[0, 0])
+            if not d2 <= threshold:  # NaN fails too
+                return Outcome.REJECTED_GATE
+        kf.update(z, _given, _given, R=R, args=(H,), hx_args=(hx,), residual=residual)
+        x_new: FloatArray = kf.x
+        x_new[YAW, 0] = wrap_angle(float(x_new[YAW, 0]))
+        for j in range(len(self._clones)):
+            k = N_STATE + 3 * j + 2
+            x_new[k, 0] = wrap_angle(float(x_new[k, 0]))
+        P_new: FloatArray = kf.P
+        P_sym = 0.5 * (P_new + P_new.T)
+        kf.P = P_sym
+        if x_new.shape != x_old.shape or not (
+            np.isfinite(P_sym).all() and np.isfinite(x_new).all()
+        ):
+            kf.x, kf.P = x_old, P_old
+            self._numerical_faults += 1
+            return Outcome.REJECTED_INVALID
+        return Outcome.ACCEPTED
+
+    def _update_depth(self, depth_m: float) -> Outcome:
+        x: FloatArray = self._kf.x
+        n = x.shape[0]
+        H = self._depth_H.get(n)
+        if H is None:
+            H = self._depth_H[n] = depth_jacobian(n)
+        z = np.array([[depth_m]])
+        hx = np.array([[-float(x[Z, 0])]])
+        return self._kalman_update(z, hx, H, self._depth_R, self._gate_depth, np.subtract)
+
+    def _update_relative(self, event: _RelPose) -> Outcome:
+        ia = self._pose_columns(event.clone_a)
+        ib = _POSE if event.clone_b is None else self._pose_columns(event.clone_b)
+        if ia is None or ib is None:
+            return Outcome.REJECTED_INVALID
+        x: FloatArray = self._kf.x
+        pa, pb = x[ia, 0], x[ib, 0]
+        hx = relative_pose(pa, pb).reshape(3, 1)
+        Ja, Jb = relative_pose_jacobians(pa, pb)
+        H = np.zeros((3, x.shape[0]))
+        H[:, ia] = Ja
+        H[:, ib] += Jb
+        return self._kalman_update(event.z, hx, H, event.R, self._gate_rel, relative_pose_residual)
+
+    def _pose_columns(self, clone_id: int | None) -> list[int] | None:
+        if clone_id is None:
+            return _POSE
+        for j, (c, _) in enumerate(self._clones):
+            if c == clone_id:
+                base = N_STATE + 3 * j
+                return [base, base + 1, base + 2]
+        return None
+
+    def _augment(self, clone_id: int, stamp: int) -> None:
+        x: FloatArray = self._kf.x
+        P: FloatArray = self._kf.P
+        n = x.shape[0]
+        x_new = np.vstack([x, x[_POSE]])
+        P_new = np.empty((n + 3, n + 3))
+        P_new[:n, :n] = P
+        P_new[:n, n:] = P[:, _POSE]
+        P_new[n:, :n] = P[_POSE, :]
+        P_new[n:, n:] = P[np.ix_(_POSE, _POSE)]
+        self._kf = _container(x_new, P_new)
+        self._clones.append((clone_id, stamp))
+
+    def _remove(self, clone_id: int) -> None:
+        idx = self._pose_columns(clone_id)
+        if idx is None:
+            return
+        x: FloatArray = self._kf.x
+        P: FloatArray = self._kf.P
+        keep = [i for i in range(x.shape[0]) if i not in idx]
+        self._kf = _container(x[keep].copy(), P[np.ix_(keep, keep)].copy())
+        self._clones = [c for c in self._clones if c[0] != clone_id]
+
+    def _identity(self, n: int) -> FloatArray:
+        eye = self._eye.get(n)
+        if eye is None:
+            eye = self._eye[n] = np.eye(n)
+        return eye
+
+    def _process_noise(self, dt: float, n: int) -> FloatArray:
+        cached = self._q_cache
+        if cached is not None and cached[0] == dt and cached[1] == n:
+            return cached[2]
+        Q = process_noise(dt, self._noise, self._params)
+        if n != N_STATE:
+            Qn = np.zeros((n, n))
+            Qn[:N_STATE, :N_STATE] = Q
+            Q = Qn
+        self._q_cache = (dt, n, Q)
+        return Q
+
+    def _check_shapes(self, x: FloatArray, P0: FloatArray) -> None:
+        """Check once that the models return what the filter assumes."""
+        inputs = MotionInputs(0.0, 0.0, 0.0)
+        f, F = propagate(x, inputs, 0.01, self._params)
+        Q = process_noise(0.01, self._noise, self._params)
+        Ja, Jb = relative_pose_jacobians(x[_POSE], x[_POSE])
+        shapes = {
+            "f": (f.shape, (N_STATE,)),
+            "F": (F.shape, (N_STATE, N_STATE)),
+            "Q": (Q.shape, (N_STATE, N_STATE)),
+            "P0": (P0.shape, (N_STATE, N_STATE)),
+            "H_depth": (depth_jacobian().shape, (1, N_STATE)),
+            "J_a": (Ja.shape, (3, 3)),
+            "J_b": (Jb.shape, (3, 3)),
+            "h_rel": (relative_pose(x[_POSE], x[_POSE]).shape, (3,)),
+        }
+        for name, (got, want) in shapes.items():
+            if got != want:
+                raise NavigationError(f"model {name} has shape {got}, expected {want}")
+        if not np.allclose(Q, Q.T) or np.linalg.eigvalsh(Q).min() < -1e-15:
+            raise NavigationError("process noise is not a covariance")
