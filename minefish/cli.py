@@ -164,6 +164,27 @@ def build_parser() -> argparse.ArgumentParser:
     slide.add_argument("--out", type=Path, required=True, help="output directory")
     slide.set_defaults(func=_cmd_experiment_slide_images)
 
+    ev = sub.add_parser("eval", help="score a component over a recorded run")
+    ev_sub = ev.add_subparsers(dest="eval", metavar="COMPONENT", required=True)
+    nav_eval = ev_sub.add_parser(
+        "navigation",
+        help="run the EKF (and dead reckoning alone) over RUN.mcap and score both",
+        description=(
+            "Feed the recorded sensors (IMU, depth, tilt, thruster commands, horizontal "
+            "sonar) through the navigation filter, and the same filter without scan "
+            "matching; score both against the recording's ground truth. Writes "
+            "DIR/navigation.json, trajectory.png, errors.png and TUM trajectory files."
+        ),
+    )
+    nav_eval.add_argument("run", type=Path, help="a recorded run (.mcap)")
+    nav_eval.add_argument("--out", type=Path, required=True, help="output directory")
+    nav_eval.add_argument(
+        "--no-thruster-model",
+        action="store_true",
+        help="predict velocity by a damped random walk instead of the thruster commands",
+    )
+    nav_eval.set_defaults(func=_cmd_eval_navigation)
+
     lib = sub.add_parser("library", help="descriptor library files")
     lib_sub = lib.add_subparsers(dest="library", metavar="ACTION", required=True)
     info = lib_sub.add_parser("info", help="summarise a descriptor library (.npz)")
@@ -332,6 +353,16 @@ def _cmd_experiment_slide_images(args: argparse.Namespace, progress: Progress) -
         progress=progress,
     )
     print(format_results(results))
+    return 0
+
+
+def _cmd_eval_navigation(args: argparse.Namespace, progress: Progress) -> int:
+    from navigation.evaluation import summary
+    from navigation.pipeline import write_evaluation
+
+    result = write_evaluation(args.run, args.out, thruster_model=not args.no_thruster_model)
+    for name in ("filter", "dead_reckoning"):
+        print(f"{name:<15} {summary(result[name])}")
     return 0
 
 

@@ -1,0 +1,298 @@
+"""The navigation pipeline over a stream of sensor messages, and its evaluation.
+
+:func:`run_navigation` feeds time-ordered sensor messages (IMU, depth, tilt, thruster
+commands, horizontal-sonar beams) through :class:`~navigation.ekf.NavigationFilter`:
+
+* every IMU sample predicts; depth updates; tilt and commands are inputs;
+* every sonar beam is placed with the filter's pose at its stamp (the dead reckoning
+  MSISpIC uses for motion correction) and collected by a
+  :class:`~navigation.scan_matching.ScanAssembler`;
+* each finished turn is cloned into the filter at its reference time (the middle beam,
+  seconds in the past by then, through the filter's history) and registered against the
+  previous turn; the relative pose and its covariance update the filter between the two
+  clones, which are then dropped as they age.
+
+With ``scan_matching=False`` the same filter runs on IMU, depth and tilt alone: the dead
+reckoning the scan matching is measured against. Ground truth is never read here;
+:func:`evaluate_log` reads it separately, for scoring only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.messages import (
+    DepthSample,
+    GroundTruth,
+    HorizontalSonarBeam,
+    ImuSample,
+    ThrusterCommand,
+    TiltSample,
+)
+from navigation.ekf import FilterConfig, NavigationFilter
+from navigation.models import N_STATE, YAW, X, Y, Z
+from navigation.scan_matching import (
+    IcpConfig,
+    NoRegistration,
+    ScanAssembler,
+    ScanAssemblerConfig,
+    ScanMatcher,
+)
+
+FloatArray = NDArray[np.float64]
+SENSOR_TOPICS = (
+    ImuSample.topic,
+    DepthSample.topic,
+    TiltSample.topic,
+    ThrusterCommand.topic,
+    HorizontalSonarBeam.topic,
+)
+RECORD_EVERY_NS = 100_000_000  # the estimate is recorded at 10 Hz
+
+
+@dataclass
+class NavigationTrack:
+    """What the pipeline estimated, at 10 Hz, and what it counted."""
+
+    stamps_ns: list[int] = field(default_factory=list)
+    xyz: list[FloatArray] = field(default_factory=list)
+    yaw: list[float] = field(default_factory=list)
+    covariance_xy_yaw: list[FloatArray] = field(default_factory=list)
+    counts: dict[str, Any] = field(default_factory=dict)
+
+    def arrays(self) -> tuple[NDArray[np.int64], FloatArray, FloatArray, FloatArray]:
+        return (
+            np.asarray(self.stamps_ns, dtype=np.int64),
+            np.asarray(self.xyz, dtype=np.float64).reshape(-1, 3),
+            np.asarray(self.yaw, dtype=np.float64),
+            np.asarray(self.covariance_xy_yaw, dtype=np.float64).reshape(-1, 3, 3),
+        )
+
+
+def run_navigation(
+    messages: Iterable[object],
+    initial_pose: tuple[float, float, float, float],
+    *,
+    scan_matching: bool = True,
+    filter_config: FilterConfig | None = None,
+    assembler_config: ScanAssemblerConfig | None = None,
+    icp_config: IcpConfig | None = None,
+) -> NavigationTrack:
+    """Run the pipeline (module docstring) from ``initial_pose`` = (x, y, z, yaw), the
+    tether's surveyed position and the heading the vehicle is lowered with."""
+    cfg = filter_config or FilterConfig()
+    x0 = np.zeros(N_STATE)
+    x0[X], x0[Y], x0[Z], x0[YAW] = initial_pose
+    nav = NavigationFilter(cfg, x0=x0)
+    assembler = ScanAssembler(assembler_config)
+    matcher = ScanMatcher(icp_config)
+    track = NavigationTrack()
+    clone_of: tuple[int, int] | None = None  # (clone id, reference stamp) of the target
+    outcomes: dict[str, int] = {}
+    next_record: int | None = None
+    for msg in messages:
+        if isinstance(msg, ImuSample):
+            nav.predict_imu(msg)
+            stamp = nav.stamp_ns
+            if stamp is not None and (next_record is None or stamp >= next_record):
+                _record(track, nav)
+                next_record = stamp + RECORD_EVERY_NS
+        elif isinstance(msg, DepthSample):
+            nav.update_depth(msg)
+        elif isinstance(msg, TiltSample):
+            nav.set_tilt(msg)
+        elif isinstance(msg, ThrusterCommand):
+            nav.set_command(msg)
+        elif isinstance(msg, HorizontalSonarBeam) and scan_matching:
+            if nav.stamp_ns is None:
+                continue
+            p = nav.pose()
+            scan = assembler.add_beam(msg, (p.x, p.y, p.yaw))
+            if scan is None:
+                continue
+            result = matcher.match(scan)
+            usable = matcher.previous is scan  # the target of the next registration
+            new = _clone(nav, scan.reference_ns) if usable else -1
+            if (
+                not isinstance(result, NoRegistration)
+                and new >= 0
+                and clone_of is not None
+                and clone_of[1] == result.target_reference_ns
+            ):
+                out = nav.update_relative_pose(clone_of[0], new, result.pose, result.covariance)
+                outcomes[str(out)] = outcomes.get(str(out), 0) + 1
+            elif not isinstance(result, NoRegistration):
+                outcomes["no_clone_of_target"] = outcomes.get("no_clone_of_target", 0) + 1
+            if usable:
+                if clone_of is not None and clone_of[0] in nav.clone_ids:
+                    nav.drop_clone(clone_of[0])
+                clone_of = (new, scan.reference_ns) if new >= 0 else None
+    track.counts = {
+        "filter": {k: vars(v).copy() for k, v in nav.stats.items()},
+        "relative_pose_outcomes": outcomes,
+        "assembler": vars(assembler.stats).copy() if scan_matching else {},
+        "matcher": vars(matcher.stats).copy() if scan_matching else {},
+        "numerical_faults": nav.numerical_faults,
+    }
+    return track
+
+
+def _clone(nav: NavigationFilter, stamp_ns: int) -> int:
+    """A pose clone at ``stamp_ns`` (-1 when it is older than the filter's history)."""
+    start = nav.history_start_ns
+    if start is None or stamp_ns < start:
+        return -1
+    return nav.clone_pose(stamp_ns)
+
+
+def _record(track: NavigationTrack, nav: NavigationFilter) -> None:
+    x = nav.x.reshape(-1)
+    P = nav.P
+    idx = [X, Y, YAW]
+    stamp = nav.stamp_ns
+    assert stamp is not None
+    track.stamps_ns.append(stamp)
+    track.xyz.append(np.array([x[X], x[Y], x[Z]]))
+    track.yaw.append(float(x[YAW]))
+    track.covariance_xy_yaw.append(P[np.ix_(idx, idx)].copy())
+
+
+def evaluate_log(log: Path, *, filter_config: FilterConfig | None = None) -> dict[str, Any]:
+    """Run the full filter and dead reckoning over a recorded run and score both
+    against its ground truth (keys ``filter`` and ``dead_reckoning``); also returns the
+    tracks and the ground truth for plots and TUM files (``_tracks``, ``_truth``)."""
+    from hil.log.mcap_log import read_messages
+    from hil.pose_history import euler_from_q_wxyz
+    from navigation.evaluation import trajectory_metrics
+
+    truth = [
+        m for m in read_messages(log, topics=[GroundTruth.topic]) if isinstance(m, GroundTruth)
+    ]
+    if len(truth) < 2:
+        from minefish.errors import InvalidInputError
+
+        raise InvalidInputError(
+            "the recording has no ground truth to score against", source=str(log)
+        )
+    gt_t = np.array([m.stamp_ns for m in truth], dtype=np.int64)
+    gt_xyz = np.array([m.position_world for m in truth])
+    gt_yaw = np.array([euler_from_q_wxyz(m.q_wxyz)[2] for m in truth])
+    start = (float(gt_xyz[0, 0]), float(gt_xyz[0, 1]), float(gt_xyz[0, 2]), float(gt_yaw[0]))
+    result: dict[str, Any] = {"_tracks": {}, "_truth": (gt_t, gt_xyz, gt_yaw)}
+    for name, matching in (("filter", True), ("dead_reckoning", False)):
+        track = run_navigation(
+            read_messages(log, topics=list(SENSOR_TOPICS)),
+            start,
+            scan_matching=matching,
+            filter_config=filter_config,
+        )
+        t, xyz, yaw, cov = track.arrays()
+        metrics = trajectory_metrics(t, xyz, yaw, gt_t, gt_xyz, gt_yaw, cov)
+        result[name] = {**metrics, "counts": track.counts}
+        result["_tracks"][name] = track
+    return result
+
+
+def write_evaluation(log: Path, out_dir: Path, *, thruster_model: bool = True) -> dict[str, Any]:
+    """``minefish eval navigation``: ``navigation.json``, plots and TUM files in
+    ``out_dir``; returns what ``navigation.json`` holds."""
+    import json
+
+    from minefish.errors import InvalidInputError
+    from navigation.evaluation import write_tum
+
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidInputError(
+            f"cannot create output directory ({exc.strerror})", source=str(out_dir)
+        ) from exc
+    cfg = FilterConfig(thruster_model=thruster_model)
+    result = evaluate_log(log, filter_config=cfg)
+    tracks = result.pop("_tracks")
+    gt_t, gt_xyz, gt_yaw = result.pop("_truth")
+    f, d = result["filter"], result["dead_reckoning"]
+    result["improvement_over_dead_reckoning"] = {
+        k: (d[k] / f[k] if f[k] else None)
+        for k in ("ate_rmse_m", "drift_percent_of_distance", "yaw_drift_deg_per_100m")
+    }
+    result["recording"] = log.name
+    result["config"] = cfg.model_dump(mode="json")
+    (out_dir / "navigation.json").write_text(
+        json.dumps(result, indent=2, sort_keys=True, default=str) + "\n"
+    )
+    write_tum(out_dir / "ground_truth.tum", gt_t, gt_xyz, gt_yaw)
+    for name, track in tracks.items():
+        t, xyz, yaw, _ = track.arrays()
+        write_tum(out_dir / f"{name}.tum", t, xyz, yaw)
+    _plot(out_dir, tracks, (gt_t, gt_xyz, gt_yaw), result)
+    return result
+
+
+def _plot(
+    out: Path, tracks: dict[str, NavigationTrack], truth: Any, result: dict[str, Any]
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from navigation.evaluation import interpolate_truth, wrap
+
+    gt_t, gt_xyz, gt_yaw = truth
+    meta = {"Software": None}
+    fig, ax = plt.subplots(figsize=(8, 7))
+    ax.plot(gt_xyz[:, 0], gt_xyz[:, 1], "-", color="0.3", lw=2.5, label="ground truth")
+    colours = {"filter": "tab:blue", "dead_reckoning": "tab:red"}
+    for name, track in tracks.items():
+        _, xyz, _, _ = track.arrays()
+        m = result[name]
+        ax.plot(
+            xyz[:, 0],
+            xyz[:, 1],
+            "-",
+            color=colours.get(name),
+            lw=1.2,
+            label=f"{name.replace('_', ' ')}: drift {m['drift_percent_of_distance']:.2f} %",
+        )
+    ax.plot(gt_xyz[0, 0], gt_xyz[0, 1], "k^", ms=9, label="tether")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("Plan view: estimated against true trajectory")
+    fig.tight_layout()
+    fig.savefig(out / "trajectory.png", dpi=100, metadata=meta)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for name, track in tracks.items():
+        t, xyz, yaw, cov = track.arrays()
+        g_xyz, g_yaw = interpolate_truth(t, gt_t, gt_xyz, gt_yaw)
+        sec = (t - t[0]) / 1e9
+        errs = (xyz[:, 0] - g_xyz[:, 0], xyz[:, 1] - g_xyz[:, 1], np.degrees(wrap(yaw - g_yaw)))
+        sig = (
+            np.sqrt(cov[:, 0, 0]),
+            np.sqrt(cov[:, 1, 1]),
+            np.degrees(np.sqrt(cov[:, 2, 2])),
+        )
+        for k, axk in enumerate(axes):
+            c = colours.get(name)
+            axk.plot(sec, errs[k], "-", color=c, lw=1.0, label=f"{name.replace('_', ' ')} error")
+            axk.fill_between(sec, -3 * sig[k], 3 * sig[k], color=c, alpha=0.12, lw=0)
+    for axk, lab in zip(axes, ("x error [m]", "y error [m]", "yaw error [deg]"), strict=True):
+        axk.set_ylabel(lab)
+        axk.grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    axes[0].set_title("Error and its 3-sigma bound (shaded)")
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(out / "errors.png", dpi=100, metadata=meta)
+    plt.close(fig)
