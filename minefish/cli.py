@@ -143,6 +143,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     index_bench.set_defaults(func=_cmd_bench_index)
 
+    nav_bench = bench_sub.add_parser(
+        "navigation",
+        help="EKF step and scan registration cost, and drift over seeded 500 m runs",
+    )
+    nav_bench.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    nav_bench.add_argument("--quick", action="store_true", help="one short run, for a smoke test")
+    nav_bench.set_defaults(func=_cmd_bench_navigation)
+
     experiment = sub.add_parser("experiment", help="evaluations that write figures and JSON")
     exp_sub = experiment.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
     slide = exp_sub.add_parser(
@@ -353,6 +361,16 @@ def _cmd_experiment_slide_images(args: argparse.Namespace, progress: Progress) -
         progress=progress,
     )
     print(format_results(results))
+    return 0
+
+
+def _cmd_bench_navigation(args: argparse.Namespace, progress: Progress) -> int:
+    from navigation.bench import format_navigation_table, run_navigation_bench
+
+    result = run_navigation_bench(quick=args.quick, progress=progress)
+    print(format_navigation_table(result))
+    if args.json:
+        _write_json(args.json, result)
     return 0
 
 

@@ -1,0 +1,204 @@
+"""``minefish bench navigation``: per-step cost of the filter and the scan matcher, and
+the drift campaign over seeded runs in procedural mines and caves.
+
+Figures, measured in one run:
+
+* ``ekf_predict_us``, ``ekf_update_depth_us``, ``ekf_update_relative_pose_us`` - median
+  wall time of one filter step (targets: updates at most 50 us);
+* ``scan_registration_ms`` - median wall time of one registration of consecutive
+  horizontal-sonar turns from a simulated run (target at most 100 ms);
+* ``campaign`` - for each seeded run (default: three mines and two caves, 500 m each,
+  default sensor noise, the thruster model on) the figures of
+  :func:`navigation.evaluation.trajectory_metrics` for the filter and for dead
+  reckoning, and the worst over the runs against the issue's targets: drift at most 2 %
+  of distance, yaw within 2 deg per 100 m, depth RMSE at most 0.10 m, NEES inside its
+  95 % bounds at least 90 % of the time.
+
+Wall-clock timing is what a benchmark is for; nothing here feeds the stack.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.messages import DepthSample, GroundTruth, HorizontalSonarBeam, ImuSample
+from minefish.progress import NULL_PROGRESS, ProgressSink
+from navigation.ekf import FilterConfig, NavigationFilter
+from navigation.scan_matching import NoRegistration, ScanAssembler, register
+
+TARGETS = {
+    "drift_percent_of_distance": 2.0,
+    "yaw_drift_deg_per_100m": 2.0,
+    "depth_rmse_m": 0.10,
+    "nees_within_bounds_fraction": 0.90,
+    "ekf_update_us": 50.0,
+    "scan_registration_ms": 100.0,
+}
+RUN_M = 500.0
+
+
+def _median_us(fn: Any, n: int) -> float:
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e6)
+
+
+def ekf_step_costs(n: int = 2000) -> dict[str, float]:
+    nav = NavigationFilter(FilterConfig(), x0=np.zeros(9))
+    stamp = [0]
+
+    def imu() -> None:
+        stamp[0] += 10_000_000
+        nav.predict_imu(ImuSample(stamp[0], np.array([0.0, 0.0, 9.81]), np.zeros(3)))
+
+    def depth() -> None:
+        nav.update_depth(DepthSample(stamp[0], 101_325.0, 0.0))
+
+    predict = _median_us(imu, n)
+    upd = _median_us(depth, n)
+    a = nav.clone_pose()
+    for _ in range(50):
+        imu()
+    b = nav.clone_pose()
+    z = np.array([0.0, 0.0, 0.0])
+    R = np.diag([0.01, 0.01, 1e-4])
+    rel = _median_us(lambda: nav.update_relative_pose(a, b, z, R), max(50, n // 10))
+    return {
+        "ekf_predict_us": predict,
+        "ekf_update_depth_us": upd,
+        "ekf_update_relative_pose_us": rel,
+    }
+
+
+def registration_cost(log: Path, pairs: int = 40) -> float:
+    """Median ms of registering consecutive turns of a recorded run (placed by ground
+    truth, so only the registration is timed)."""
+    from hil.log.mcap_log import read_messages
+    from hil.pose_history import euler_from_q_wxyz
+
+    assembler = ScanAssembler()
+    scans = []
+    pose = None
+    for msg in read_messages(log, topics=[GroundTruth.topic, HorizontalSonarBeam.topic]):
+        if isinstance(msg, GroundTruth):
+            pose = (msg.position_world[0], msg.position_world[1], euler_from_q_wxyz(msg.q_wxyz)[2])
+        elif isinstance(msg, HorizontalSonarBeam) and pose is not None:
+            scan = assembler.add_beam(msg, pose)
+            if scan is not None:
+                scans.append(scan)
+        if len(scans) > pairs:
+            break
+    times = []
+    for a, b in zip(scans[1:], scans[:-1], strict=True):
+        t0 = time.perf_counter()
+        result = register(a, b)
+        times.append(time.perf_counter() - t0)
+        _ = isinstance(result, NoRegistration)
+    return float(np.median(times) * 1e3) if times else float("nan")
+
+
+def _worlds(quick: bool) -> list[tuple[str, Any]]:
+    from hil.world.cave import CaveSpec, build_cave
+    from hil.world.mine import MineSpec, build_mine
+
+    if quick:
+        return [("mine seed 0", lambda: build_mine(MineSpec(seed=0, target_length_m=300)))]
+    out: list[tuple[str, Any]] = []
+    for seed in range(3):
+        out.append(
+            (f"mine seed {seed}", lambda s=seed: build_mine(MineSpec(seed=s, target_length_m=700)))
+        )
+    for seed in range(2):
+        out.append(
+            (f"cave seed {seed}", lambda s=seed: build_cave(CaveSpec(seed=s, target_length_m=700)))
+        )
+    return out
+
+
+def run_navigation_bench(
+    *, quick: bool = False, progress: ProgressSink = NULL_PROGRESS
+) -> dict[str, Any]:
+    from hil.run_sim import simulate
+    from navigation.pipeline import evaluate_log
+
+    worlds = _worlds(quick)
+    run_m = 120.0 if quick else RUN_M
+    result: dict[str, Any] = {**ekf_step_costs(500 if quick else 2000), "campaign": {}}
+    progress.start("navigation campaign", len(worlds))
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, (name, build) in enumerate(worlds):
+            world = build()
+            log = Path(tmp) / f"run{k}.mcap"
+            simulate(world, log, seed=k, route="auto", max_sim_time_s=run_m / 0.5)
+            if k == 0:
+                result["scan_registration_ms"] = registration_cost(log)
+            r = evaluate_log(log, filter_config=FilterConfig(thruster_model=True))
+            result["campaign"][name] = {
+                est: {kk: v for kk, v in r[est].items() if kk != "counts"}
+                for est in ("filter", "dead_reckoning")
+            }
+            result["campaign"][name]["relative_pose"] = r["filter"]["counts"]["filter"][
+                "relative_pose"
+            ]
+            progress.advance()
+    progress.done()
+    runs = list(result["campaign"].values())
+
+    def worst(key: str, est: str = "filter", low: bool = False) -> float:
+        vals = [float(r[est][key]) for r in runs if r[est][key] is not None]
+        return min(vals) if low else max(vals)
+
+    result["worst"] = {
+        "drift_percent_of_distance": worst("drift_percent_of_distance"),
+        "yaw_drift_deg_per_100m": worst("yaw_drift_deg_per_100m"),
+        "depth_rmse_m": worst("depth_rmse_m"),
+        "nees_within_bounds_fraction": worst("nees_within_bounds_fraction", low=True),
+        "dead_reckoning_drift_percent_of_distance": worst(
+            "drift_percent_of_distance", "dead_reckoning", low=True
+        ),
+    }
+    w = result["worst"]
+    result["targets"] = {
+        "drift_percent_of_distance <= 2": w["drift_percent_of_distance"] <= 2.0,
+        "yaw_drift_deg_per_100m <= 2": w["yaw_drift_deg_per_100m"] <= 2.0,
+        "depth_rmse_m <= 0.10": w["depth_rmse_m"] <= 0.10,
+        "nees_within_bounds_fraction >= 0.90": w["nees_within_bounds_fraction"] >= 0.90,
+        "ekf updates <= 50 us": max(
+            result["ekf_update_depth_us"], result["ekf_update_relative_pose_us"]
+        )
+        <= 50.0,
+        "scan_registration_ms <= 100": result.get("scan_registration_ms", np.inf) <= 100.0,
+    }
+    result["quick"] = quick
+    return result
+
+
+def format_navigation_table(r: dict[str, Any]) -> str:
+    lines = [
+        f"EKF predict {r['ekf_predict_us']:.1f} us, depth update {r['ekf_update_depth_us']:.1f} "
+        f"us, relative-pose update {r['ekf_update_relative_pose_us']:.1f} us; scan "
+        f"registration {r.get('scan_registration_ms', float('nan')):.1f} ms",
+        f"{'run':<12}{'estimator':<16}{'distance m':>11}{'drift %':>9}{'ATE m':>8}"
+        f"{'yaw deg/100m':>14}{'depth RMSE m':>14}{'NEES in':>9}",
+    ]
+    for name, run in r["campaign"].items():
+        for est in ("filter", "dead_reckoning"):
+            m = run[est]
+            nees = m["nees_within_bounds_fraction"]
+            lines.append(
+                f"{name:<12}{est:<16}{m['distance_travelled_m']:>11.0f}"
+                f"{m['drift_percent_of_distance']:>9.2f}{m['ate_rmse_m']:>8.2f}"
+                f"{m['yaw_drift_deg_per_100m']:>14.2f}{m['depth_rmse_m']:>14.4f}"
+                f"{(nees if nees is not None else float('nan')):>9.0%}"
+            )
+    for name, ok in r["targets"].items():
+        lines.append(f"target {name}: {'met' if ok else 'MISSED'}")
+    return "\n".join(lines)
