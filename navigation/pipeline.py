@@ -83,6 +83,7 @@ def run_navigation(
     filter_config: FilterConfig | None = None,
     assembler_config: ScanAssemblerConfig | None = None,
     icp_config: IcpConfig | None = None,
+    registration_covariance_scale: float = 1.0,
 ) -> NavigationTrack:
     """Run the pipeline (module docstring) from ``initial_pose`` = (x, y, z, yaw), the
     tether's surveyed position and the heading the vehicle is lowered with."""
@@ -125,7 +126,8 @@ def run_navigation(
                 and clone_of is not None
                 and clone_of[1] == result.target_reference_ns
             ):
-                out = nav.update_relative_pose(clone_of[0], new, result.pose, result.covariance)
+                cov = registration_covariance_scale * result.covariance
+                out = nav.update_relative_pose(clone_of[0], new, result.pose, cov)
                 outcomes[str(out)] = outcomes.get(str(out), 0) + 1
             elif not isinstance(result, NoRegistration):
                 outcomes["no_clone_of_target"] = outcomes.get("no_clone_of_target", 0) + 1
