@@ -94,6 +94,15 @@ class GateConfig(BaseModel):
 
     depth: float | None = Field(0.997, gt=0, lt=1, description="quantile, 1 dof")
     relative_pose: float | None = Field(0.997, gt=0, lt=1, description="quantile, 3 dof")
+    gyro_step_radps: float | None = Field(
+        0.5,
+        gt=0,
+        description=(
+            "largest change of a gyro axis between consecutive samples that is believed: "
+            "at 100 Hz, 0.5 rad/s is 50 rad/s^2, far beyond what a small AUV can do, so a "
+            "bigger step is a spike; the last good reading is held in its place"
+        ),
+    )
 
 
 class InitialUncertainty(BaseModel):
@@ -391,6 +400,7 @@ class NavigationFilter:
         self._t: int | None = None
         self._clones: list[tuple[int, int]] = []
         self._tilt: tuple[float, float] = (0.0, 0.0)
+        self._last_gyro: tuple[float, float, float] | None = None
         self._command: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._events: list[_Event] = []
         self._pending: list[_Depth] = []
@@ -531,9 +541,22 @@ class NavigationFilter:
             return self._count("imu", Outcome.REJECTED_INVALID)
         if not self._events:
             self._start(stamp)
+            self._last_gyro = (gx, gy, gz)
             return self._count("imu", Outcome.ACCEPTED)
         if stamp <= self._events[-1].key[0]:
             return self._count("imu", Outcome.REJECTED_TIME)
+        outcome = Outcome.ACCEPTED
+        step = self.config.gates.gyro_step_radps
+        last = self._last_gyro
+        if (
+            step is not None
+            and last is not None
+            and max(abs(gx - last[0]), abs(gy - last[1]), abs(gz - last[2])) > step
+        ):
+            # A spike: propagate with the last good reading, and count the sample.
+            gx, gy, gz = last
+            outcome = Outcome.REJECTED_GATE
+        self._last_gyro = (gx, gy, gz)
         imu = _Imu((stamp, 0, self._next_seq()), (gx, gy, gz))
         events = self._events
         start = len(events)
@@ -547,7 +570,7 @@ class NavigationFilter:
             events.append(imu)
         self._run(start)
         self._prune()
-        return self._count("imu", Outcome.ACCEPTED)
+        return self._count("imu", outcome)
 
     def update_depth(self, sample: DepthSample) -> Outcome:
         """Apply a depth reading at its stamp (late ones by replay, early ones deferred)."""

@@ -56,6 +56,11 @@ SENSOR_TOPICS = (
 RECORD_EVERY_NS = 100_000_000  # the estimate is recorded at 10 Hz
 
 
+def default_filter_config() -> FilterConfig:
+    """The pipeline's filter: the thruster commands drive the velocity prediction."""
+    return FilterConfig(thruster_model=True)
+
+
 @dataclass
 class NavigationTrack:
     """What the pipeline estimated, at 10 Hz, and what it counted."""
@@ -87,7 +92,7 @@ def run_navigation(
 ) -> NavigationTrack:
     """Run the pipeline (module docstring) from ``initial_pose`` = (x, y, z, yaw), the
     tether's surveyed position and the heading the vehicle is lowered with."""
-    cfg = filter_config or FilterConfig()
+    cfg = filter_config or default_filter_config()
     x0 = np.zeros(N_STATE)
     x0[X], x0[Y], x0[Z], x0[YAW] = initial_pose
     nav = NavigationFilter(cfg, x0=x0)

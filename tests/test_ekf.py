@@ -658,3 +658,21 @@ def test_nees_of_the_estimate() -> None:
         f.nees(np.zeros(4))
     with pytest.raises(NavigationInputError):
         f.nees(truth, indices=[42])
+
+
+def test_a_gyro_spike_is_held_out_and_counted() -> None:
+    def run(spike: bool) -> tuple[NavigationFilter, list[Outcome]]:
+        nav = NavigationFilter(FilterConfig(), x0=np.zeros(9))
+        outcomes = []
+        for k in range(200):
+            gz = 0.05 + (5.0 if spike and k == 100 else 0.0)
+            g = np.array([0.0, 0.0, gz])
+            outcomes.append(nav.predict_imu(ImuSample(k * 10_000_000, np.zeros(3), g)))
+        return nav, outcomes
+
+    clean, _ = run(False)
+    spiked, outcomes = run(True)
+    assert outcomes.count(Outcome.REJECTED_GATE) == 1
+    assert spiked.stats["imu"].rejected_gate == 1
+    # The held reading equals the true one here, so the estimate is unaffected.
+    assert spiked.pose().yaw == pytest.approx(clean.pose().yaw, abs=1e-12)

@@ -55,3 +55,39 @@ def test_scan_matching_holds_yaw_and_position_better_than_dead_reckoning(
     assert f["ate_rmse_m"] < d["ate_rmse_m"]
     assert f["yaw_drift_deg_per_100m"] < d["yaw_drift_deg_per_100m"]
     assert f["depth_rmse_m"] < 0.1
+
+
+def test_sensor_faults_are_gated_counted_and_survived(tmp_path: Path) -> None:
+    """The simulator's fault models (missions/sim/faulty_sensors.yaml: sonar dropouts,
+    spurious echoes and a 30 s outage, IMU spikes, pressure spikes and NaNs) go through
+    the pipeline: each is rejected and counted, nothing turns NaN, and the filter still
+    beats dead reckoning by far once the sonar is back."""
+    import numpy as np
+
+    from hil.simulator import SimulatorConfig
+    from minefish.yamlio import load_yaml_model
+
+    repo = Path(__file__).resolve().parent.parent
+    config = load_yaml_model(repo / "missions" / "sim" / "faulty_sensors.yaml", SimulatorConfig)
+    world = build_mine(MineSpec(seed=2, target_length_m=300.0, resolution_m=0.25))
+    simulate(
+        world, tmp_path / "run.mcap", seed=5, route="auto", config=config, max_sim_time_s=220.0
+    )
+    from navigation.pipeline import evaluate_log
+
+    result = evaluate_log(tmp_path / "run.mcap")
+    counts = result["filter"]["counts"]
+    assert counts["filter"]["imu"]["rejected_gate"] > 0  # spikes
+    assert counts["filter"]["depth"]["rejected_gate"] > 0  # pressure outliers
+    assert counts["filter"]["depth"]["rejected_invalid"] > 0  # NaN readings
+    assert counts["assembler"]["gaps"] >= 1  # the outage
+    assert counts["assembler"]["no_echo"] > 0  # dropouts
+    for track in result["_tracks"].values():
+        _, xyz, yaw, cov = track.arrays()
+        assert np.all(np.isfinite(xyz))
+        assert np.all(np.isfinite(yaw))
+        assert np.all(np.isfinite(cov))
+    f, d = result["filter"], result["dead_reckoning"]
+    assert f["ate_rmse_m"] < 0.5 * d["ate_rmse_m"]
+    assert f["yaw_drift_deg_per_100m"] < 2.0
+    assert f["depth_rmse_m"] < 0.1
