@@ -917,16 +917,24 @@ class NavigationFilter:
             raise NavigationError(f"update shapes z {z.shape}, hx {hx.shape}, H {H.shape}")
         x_old: FloatArray = kf.x
         P_old: FloatArray = kf.P
+        y = residual(z, hx)
+        PHt = P_old @ H.T
+        S = H @ PHt + R
+        try:
+            S_inv = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            self._numerical_faults += 1
+            return Outcome.REJECTED_INVALID
         if threshold is not None:
-            y = residual(z, hx)
-            S = H @ P_old @ H.T + R
-            if m == 1:
-                d2 = float(y[0, 0] ** 2 / S[0, 0])
-            else:
-                d2 = float((y.T @ np.linalg.solve(S, y))[0, 0])
+            d2 = float((y.T @ S_inv @ y)[0, 0])
             if not d2 <= threshold:  # NaN fails too
                 return Outcome.REJECTED_GATE
-        kf.update(z, _given, _given, R=R, args=(H,), hx_args=(hx,), residual=residual)
+        # Joseph form, with the S the gate already formed (filterpy's update would
+        # form it again); the state stays in filterpy's container.
+        K = PHt @ S_inv
+        IKH = self._identity(kf.dim_x) - K @ H
+        kf.x = x_old + K @ y
+        kf.P = IKH @ P_old @ IKH.T + K @ R @ K.T
         x_new: FloatArray = kf.x
         x_new[YAW, 0] = wrap_angle(float(x_new[YAW, 0]))
         for j in range(len(self._clones)):
