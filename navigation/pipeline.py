@@ -89,6 +89,8 @@ def run_navigation(
     assembler_config: ScanAssemblerConfig | None = None,
     icp_config: IcpConfig | None = None,
     registration_covariance_scale: float = 1.0,
+    sonar_range_noise_m: float = 0.05,
+    inconsistency_exponent: float = 4.0,
 ) -> NavigationTrack:
     """Run the pipeline (module docstring) from ``initial_pose`` = (x, y, z, yaw), the
     tether's surveyed position and the heading the vehicle is lowered with."""
@@ -131,7 +133,11 @@ def run_navigation(
                 and clone_of is not None
                 and clone_of[1] == result.target_reference_ns
             ):
-                cov = registration_covariance_scale * result.covariance
+                cov = (
+                    registration_covariance_scale
+                    * _inconsistency(result.rms_m, sonar_range_noise_m, inconsistency_exponent)
+                    * result.covariance
+                )
                 out = nav.update_relative_pose(clone_of[0], new, result.pose, cov)
                 outcomes[str(out)] = outcomes.get(str(out), 0) + 1
             elif not isinstance(result, NoRegistration):
@@ -148,6 +154,20 @@ def run_navigation(
         "numerical_faults": nav.numerical_faults,
     }
     return track
+
+
+def _inconsistency(rms_m: float, noise_m: float, exponent: float) -> float:
+    """How much to widen a registration's covariance when its residuals exceed the
+    sonar's range noise. ``sigma^2 H^-1`` assumes independent residuals; residuals
+    larger than the range noise are structure the rigid 2-D model does not explain (a
+    25-degree-tall beam slicing rough 3-D walls at another height from another place),
+    and such errors are correlated along the wall, so the formula is optimistic. In
+    simulated caves the registration error grew with (rms / noise) to about the 4th
+    power; in mines, whose walls are vertical, rms is the range noise and nothing
+    changes."""
+    if exponent <= 0 or noise_m <= 0 or not np.isfinite(rms_m):
+        return 1.0
+    return float(max(1.0, rms_m / noise_m) ** exponent)
 
 
 def _clone(nav: NavigationFilter, stamp_ns: int) -> int:
