@@ -90,7 +90,7 @@ def run_navigation(
     icp_config: IcpConfig | None = None,
     registration_covariance_scale: float = 1.0,
     sonar_range_noise_m: float = 0.05,
-    inconsistency_exponent: float = 4.0,
+    inconsistency_exponent: float = 0.0,
 ) -> NavigationTrack:
     """Run the pipeline (module docstring) from ``initial_pose`` = (x, y, z, yaw), the
     tether's surveyed position and the heading the vehicle is lowered with."""
@@ -164,7 +164,10 @@ def _inconsistency(rms_m: float, noise_m: float, exponent: float) -> float:
     and such errors are correlated along the wall, so the formula is optimistic. In
     simulated caves the registration error grew with (rms / noise) to about the 4th
     power; in mines, whose walls are vertical, rms is the range noise and nothing
-    changes."""
+    changes. Off by default: with exponent 4 one simulated cave went from 3.0 % drift
+    to 1.2 %, but another from 5.3 % to 11 % and two held-out caves from 1.2 % and 0.3 %
+    to 2.3 % and 1.8 % - the wider covariance also lets wrong registrations through the
+    gate."""
     if exponent <= 0 or noise_m <= 0 or not np.isfinite(rms_m):
         return 1.0
     return float(max(1.0, rms_m / noise_m) ** exponent)
