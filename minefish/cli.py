@@ -230,11 +230,9 @@ def _cmd_bench_perception(args: argparse.Namespace, progress: Progress) -> int:
     from perception.bench import BenchSizes, format_table, run_perception_bench
 
     sizes = BenchSizes.quick() if args.quick else BenchSizes()
-    result = run_perception_bench(sizes, seed=args.seed, progress=progress)
-    print(format_table(result))
-    if args.json:
-        _write_json(args.json, result)
-    return 0
+    return _report(
+        args, run_perception_bench(sizes, seed=args.seed, progress=progress), format_table
+    )
 
 
 def _cmd_simulate(args: argparse.Namespace, progress: Progress) -> int:
@@ -316,31 +314,27 @@ def _cmd_world_show(args: argparse.Namespace, progress: Progress) -> int:
 def _cmd_bench_sim(args: argparse.Namespace, progress: Progress) -> int:
     from hil.bench import format_sim_table, run_sim_bench
 
-    result = run_sim_bench(quick=args.quick, progress=progress)
-    print(format_sim_table(result))
-    if args.json:
-        _write_json(args.json, result)
-    return 0
+    return _report(args, run_sim_bench(quick=args.quick, progress=progress), format_sim_table)
 
 
 def _cmd_bench_extraction(args: argparse.Namespace, progress: Progress) -> int:
     from hil.extraction_bench import format_extraction_table, run_extraction_bench
 
-    result = run_extraction_bench(mines=args.mines, caves=args.caves, progress=progress)
-    print(format_extraction_table(result))
-    if args.json:
-        _write_json(args.json, result)
-    return 0
+    return _report(
+        args,
+        run_extraction_bench(mines=args.mines, caves=args.caves, progress=progress),
+        format_extraction_table,
+    )
 
 
 def _cmd_bench_index(args: argparse.Namespace, progress: Progress) -> int:
     from perception.index_bench import format_index_table, run_index_bench
 
-    result = run_index_bench(quick=args.quick, cache_dir=args.cache, progress=progress)
-    print(format_index_table(result))
-    if args.json:
-        _write_json(args.json, result)
-    return 0
+    return _report(
+        args,
+        run_index_bench(quick=args.quick, cache_dir=args.cache, progress=progress),
+        format_index_table,
+    )
 
 
 def _cmd_experiment_slide_images(args: argparse.Namespace, progress: Progress) -> int:
@@ -367,11 +361,9 @@ def _cmd_experiment_slide_images(args: argparse.Namespace, progress: Progress) -
 def _cmd_bench_navigation(args: argparse.Namespace, progress: Progress) -> int:
     from navigation.bench import format_navigation_table, run_navigation_bench
 
-    result = run_navigation_bench(quick=args.quick, progress=progress)
-    print(format_navigation_table(result))
-    if args.json:
-        _write_json(args.json, result)
-    return 0
+    return _report(
+        args, run_navigation_bench(quick=args.quick, progress=progress), format_navigation_table
+    )
 
 
 def _cmd_eval_navigation(args: argparse.Namespace, progress: Progress) -> int:
@@ -399,6 +391,18 @@ def _cmd_library_info(args: argparse.Namespace, progress: Progress) -> int:
         summary["depth_m"] = {"min": float(depth.min()), "max": float(depth.max())}
         summary["path_m"] = {"min": float(lib.path_m.min()), "max": float(lib.path_m.max())}
     print(json.dumps(summary, indent=2, sort_keys=True))
+    return 0
+
+
+def _report(
+    args: argparse.Namespace,
+    result: dict[str, Any],
+    table: Callable[[dict[str, Any]], str],
+) -> int:
+    """Print a benchmark's table, and write its figures to ``--json`` when given."""
+    print(table(result))
+    if args.json:
+        _write_json(args.json, result)
     return 0
 
 
