@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
             "WORLD.yaml if given, else the built-in forked cave)"
         ),
     )
+    simulate.add_argument(
+        "--world",
+        dest="world_option",
+        type=Path,
+        help="the world spec, as an option (with --scenario two-runs: the world to run it in)",
+    )
     simulate.add_argument("--max-sim-time", type=float, help="stop after this much sim time [s]")
     simulate.add_argument(
         "--config",
@@ -236,6 +242,10 @@ def _cmd_bench_perception(args: argparse.Namespace, progress: Progress) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace, progress: Progress) -> int:
+    if args.world_option is not None:
+        if args.world is not None and args.world != args.world_option:
+            raise InvalidInputError("give the world once (WORLD.yaml or --world)", field="world")
+        args.world = args.world_option
     if args.scenario == "two-runs":
         from hil.scenarios import two_runs
 
