@@ -138,10 +138,7 @@ def two_runs_goals(graph: TunnelGraph, max_run_m: float = 800.0) -> tuple[str, s
     stretch, reference branch, query branch) as long as possible, runs at most
     ``max_run_m`` long; ties go to the first pair in node order, so the choice is
     deterministic."""
-    tethers = [n.id for n in graph.nodes.values() if n.kind == "tether"]
-    if not tethers:
-        raise WorldError("the world has no tether node", field="graph")
-    tether = tethers[0]
+    tether = _tether(graph)
     ends = sorted(n for n in graph.nodes if n != tether and graph.degree(n) != 2)
     paths = {}
     for n in ends:
@@ -176,8 +173,15 @@ def two_runs_goals(graph: TunnelGraph, max_run_m: float = 800.0) -> tuple[str, s
 SINGLE_PASSAGE_QUERY_SHARE = 0.6
 
 
+def _tether(graph: TunnelGraph) -> str:
+    for n in graph.nodes.values():
+        if n.kind == "tether":
+            return n.id
+    raise WorldError("the world has no tether node", field="graph")
+
+
 def _farthest_end(graph: TunnelGraph) -> tuple[str, float]:
-    tether = next(n.id for n in graph.nodes.values() if n.kind == "tether")
+    tether = _tether(graph)
     best = ("", -1.0)
     for n in sorted(graph.nodes):
         if n == tether:

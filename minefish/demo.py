@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from hil.pose_history import PlacedTurn, placed_radial_turns
+from hil.pose_history import placed_radial_turns
 from hil.route import make_route
 from hil.run_sim import simulate
 from hil.scenarios import two_runs_world
@@ -118,17 +118,6 @@ def run_demo(
     return summary
 
 
-def as_radial_scan(turn: PlacedTurn) -> RadialScan:
-    """A placed turn of a recording as perception's input."""
-    return RadialScan(
-        stamp_ns=turn.stamp_ns,
-        path_m=turn.path_m,
-        origin_world=turn.origin_world,
-        points_world=turn.points_world,
-        axis_world=turn.axis_world,
-    )
-
-
 def _slide_images(
     log: Path, turnaround_m: float, config: DemoConfig, progress: ProgressSink
 ) -> tuple[list[SlideImage], list[SlideImage], dict[str, Any]]:
@@ -143,7 +132,7 @@ def _slide_images(
     for t in turns:
         progress.advance()
         leg = "out" if t.path_m < turnaround_m else "back"
-        result = legs[leg].add_scan(as_radial_scan(t))
+        result = legs[leg].add_scan(RadialScan.from_placed(t))
         if isinstance(result, SlideImage):
             made[leg].append(result)
     progress.done()

@@ -30,7 +30,6 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from hil.pose_history import PlacedTurn, placed_radial_turns
-from minefish.demo import as_radial_scan
 from minefish.errors import InvalidInputError
 from minefish.progress import NULL_PROGRESS, ProgressSink
 from perception.builder import SlideImageBuilder
@@ -47,6 +46,7 @@ from perception.evaluation import (
     roc,
 )
 from perception.metrics import MetricName, check_metric, pairwise
+from perception.scan import RadialScan
 from perception.scan_context import (
     RingKeyIndex,
     ScanContext,
@@ -121,7 +121,7 @@ def _describe(
     progress.start(f"descriptors ({label})", len(turns))
     for t in turns:
         progress.advance()
-        scan = as_radial_scan(t)
+        scan = RadialScan.from_placed(t)
         for k, b in builders.items():
             out = b.add_scan(scan)
             if isinstance(out, SlideImage):
@@ -188,9 +188,8 @@ def evaluate(
         raise InvalidInputError("main_binning must be one of binnings", field="main_binning")
     if main_metric not in metrics:
         raise InvalidInputError("main_metric must be one of metrics", field="main_metric")
-    gates: dict[str, Any] = {}
     forward_only: dict[str, Any] = {}
-    reduction = 0.0
+    main_case: tuple[FloatArray, Any, list[float], list[float]] | None = None
     curves: dict[str, Any] = {"roc": {}, "fig7": {}, "fig8": {}}
     binnings: dict[str, Any] = {}
     counts: dict[str, Any] = {}
@@ -247,31 +246,16 @@ def evaluate(
                     )
                 if m == main_metric:
                     curves["pr_slide"] = pr
-                    gates = {}
-                    for g in config.depth_gates_m:
-                        mask = depth_gate_mask(
-                            [im.depth_m for im in qrys], [im.depth_m for im in refs], g
-                        )
-                        lg = localization(d, labels, mask)
-                        rg = roc(d, labels, mask)
-                        curves["fig8"][g] = lg
-                        gates[f"{g:g}"] = {
-                            "comparison_reduction": float(1.0 - mask.mean()),
-                            "localization_at_zero_false_positive_queries": (
-                                lg.localization_at_zero_false_positive_queries
-                            ),
-                            "recall_at_zero_false_positives": rg.recall_at_zero_false_positives,
-                            "true_matches_outside_gate": int(
-                                np.count_nonzero((labels == TRUE) & ~mask)
-                            ),
-                        }
-                    main_gate = depth_gate_mask(
+                    main_case = (
+                        d,
+                        labels,
                         [im.depth_m for im in qrys],
                         [im.depth_m for im in refs],
-                        config.depth_gate_m,
                     )
-                    reduction = float(1.0 - main_gate.mean())
             progress.advance()
+
+    assert main_case is not None  # main_binning and main_metric were checked above
+    gates, reduction = _depth_gates(main_case, config, curves)
 
     sc = _scan_context(reference, query, config)
     curves["pr_scan_context"] = sc.pop("_pr")
@@ -320,6 +304,31 @@ def evaluate(
         "config": config.model_dump(mode="json"),
     }
     return results, curves
+
+
+def _depth_gates(
+    case: tuple[FloatArray, Any, list[float], list[float]],
+    config: ExperimentConfig,
+    curves: dict[str, Any],
+) -> tuple[dict[str, Any], float]:
+    """Fig. 8 (localisation per depth gate) for the main binning and metric, and the
+    share of comparisons the reported gate saves."""
+    d, labels, q_depth, r_depth = case
+    gates: dict[str, Any] = {}
+    for g in config.depth_gates_m:
+        mask = depth_gate_mask(q_depth, r_depth, g)
+        lg = localization(d, labels, mask)
+        curves["fig8"][g] = lg
+        gates[f"{g:g}"] = {
+            "comparison_reduction": float(1.0 - mask.mean()),
+            "localization_at_zero_false_positive_queries": (
+                lg.localization_at_zero_false_positive_queries
+            ),
+            "recall_at_zero_false_positives": roc(d, labels, mask).recall_at_zero_false_positives,
+            "true_matches_outside_gate": int(np.count_nonzero((labels == TRUE) & ~mask)),
+        }
+    saved = 1.0 - depth_gate_mask(q_depth, r_depth, config.depth_gate_m).mean()
+    return gates, float(saved)
 
 
 def _depth_range(images: list[SlideImage]) -> dict[str, float]:

@@ -29,7 +29,7 @@ import numpy as np
 from hil.messages import DepthSample, GroundTruth, HorizontalSonarBeam, ImuSample
 from minefish.progress import NULL_PROGRESS, ProgressSink
 from navigation.ekf import FilterConfig, NavigationFilter
-from navigation.scan_matching import NoRegistration, ScanAssembler, register
+from navigation.scan_matching import ScanAssembler, register
 
 TARGETS = {
     "drift_percent_of_distance": 2.0,
@@ -99,9 +99,8 @@ def registration_cost(log: Path, pairs: int = 40) -> float:
     times = []
     for a, b in zip(scans[1:], scans[:-1], strict=True):
         t0 = time.perf_counter()
-        result = register(a, b)
+        register(a, b)
         times.append(time.perf_counter() - t0)
-        _ = isinstance(result, NoRegistration)
     return float(np.median(times) * 1e3) if times else float("nan")
 
 

@@ -201,9 +201,15 @@ def evaluate_log(log: Path, *, filter_config: FilterConfig | None = None) -> dic
     from hil.pose_history import euler_from_q_wxyz
     from navigation.evaluation import trajectory_metrics
 
-    truth = [
-        m for m in read_messages(log, topics=[GroundTruth.topic]) if isinstance(m, GroundTruth)
-    ]
+    # One pass over the recording: ground truth aside for scoring, the sensors kept
+    # (in log-time order) for both estimators.
+    truth: list[GroundTruth] = []
+    sensors: list[object] = []
+    for m in read_messages(log, topics=[GroundTruth.topic, *SENSOR_TOPICS]):
+        if isinstance(m, GroundTruth):
+            truth.append(m)
+        else:
+            sensors.append(m)
     if len(truth) < 2:
         from minefish.errors import InvalidInputError
 
@@ -217,7 +223,7 @@ def evaluate_log(log: Path, *, filter_config: FilterConfig | None = None) -> dic
     result: dict[str, Any] = {"_tracks": {}, "_truth": (gt_t, gt_xyz, gt_yaw)}
     for name, matching in (("filter", True), ("dead_reckoning", False)):
         track = run_navigation(
-            read_messages(log, topics=list(SENSOR_TOPICS)),
+            sensors,
             start,
             scan_matching=matching,
             filter_config=filter_config,

@@ -50,6 +50,22 @@ class PolarSweep(Protocol):
     def max_range_m(self) -> float: ...
 
 
+class PlacedPoints(Protocol):
+    """A turn already placed in the world, each beam by its own pose (e.g. a log's
+    turns placed by ground truth, :class:`hil.pose_history.PlacedTurn`)."""
+
+    @property
+    def stamp_ns(self) -> int: ...
+    @property
+    def path_m(self) -> float: ...
+    @property
+    def origin_world(self) -> FloatArray: ...
+    @property
+    def points_world(self) -> FloatArray: ...
+    @property
+    def axis_world(self) -> FloatArray: ...
+
+
 @dataclass(frozen=True)
 class RadialScan:
     """One turn of the radial sonar, in the world frame.
@@ -93,6 +109,17 @@ class RadialScan:
         object.__setattr__(self, "points_world", pts)
         object.__setattr__(self, "axis_world", axis)
         object.__setattr__(self, "rejected_returns", rejected)
+
+    @classmethod
+    def from_placed(cls, turn: PlacedPoints) -> RadialScan:
+        """Build a scan from a turn whose points are already in the world frame."""
+        return cls(
+            stamp_ns=turn.stamp_ns,
+            path_m=turn.path_m,
+            origin_world=turn.origin_world,
+            points_world=turn.points_world,
+            axis_world=turn.axis_world,
+        )
 
     @classmethod
     def from_sweep(cls, sweep: PolarSweep) -> RadialScan:
