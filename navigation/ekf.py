@@ -67,7 +67,7 @@ from navigation.models import (
 
 FloatArray = NDArray[np.float64]
 
-SENSORS = ("imu", "tilt", "command", "depth", "relative_pose")
+SENSORS = ("imu", "tilt", "command", "depth", "relative_pose", "pose_fix")
 """The names :attr:`NavigationFilter.stats` reports on."""
 
 MAX_GYRO_RADPS = 35.0  # 2000 deg/s, the largest range of MEMS gyros: beyond is garbage
@@ -94,6 +94,7 @@ class GateConfig(BaseModel):
 
     depth: float | None = Field(0.997, gt=0, lt=1, description="quantile, 1 dof")
     relative_pose: float | None = Field(0.997, gt=0, lt=1, description="quantile, 3 dof")
+    pose_fix: float | None = Field(0.997, gt=0, lt=1, description="quantile, 3 dof")
     gyro_step_radps: float | None = Field(
         0.5,
         gt=0,
@@ -324,6 +325,13 @@ class _RelPose(_Event):
     outcome: Outcome | None = field(default=None, init=False)
 
 
+@dataclass(slots=True, eq=False)
+class _PoseFix(_Event):
+    z: FloatArray  # (3, 1)
+    R: FloatArray  # (3, 3)
+    outcome: Outcome | None = field(default=None, init=False)
+
+
 def _key_of(event: _Event) -> EventKey:
     return event.key
 
@@ -382,6 +390,7 @@ class NavigationFilter:
         self._gate_rel = (
             None if gates.relative_pose is None else float(chi2.ppf(gates.relative_pose, 3))
         )
+        self._gate_fix = None if gates.pose_fix is None else float(chi2.ppf(gates.pose_fix, 3))
         self._depth_R = np.array([[config.depth_noise_m**2]])
         self._history_ns = round(config.history_s * 1e9)
         self._max_step_s = config.max_step_s
@@ -714,6 +723,38 @@ class NavigationFilter:
         assert event.outcome is not None
         return event.outcome
 
+    def update_pose(self, z: ArrayLike, R: ArrayLike) -> Outcome:
+        """Apply an absolute planar pose fix ``z`` = (x, y, yaw) with covariance ``R``, now.
+
+        This is how a recognised place corrects the estimate: the place's stored pose
+        composed with the measured offset to it. ``R`` must carry the stored pose's
+        own uncertainty as well as the offset's (the filter keeps no cross-covariance
+        with poses it no longer holds, so an ``R`` of the offset alone would claim the
+        place is known exactly). Gated like every other update (``gates.pose_fix``).
+        """
+        if not self._events:
+            raise NavigationInputError("the filter has not started (no IMU sample yet)")
+        zz = np.asarray(z, dtype=np.float64)
+        RR = np.asarray(R, dtype=np.float64)
+        if zz.shape not in ((3,), (3, 1)):
+            raise NavigationInputError("z must be (3,) or (3, 1)", field="z", value=zz.shape)
+        if RR.shape != (3, 3):
+            raise NavigationInputError("R must be 3x3", field="R", value=RR.shape)
+        if not (np.all(np.isfinite(zz)) and np.all(np.isfinite(RR))):
+            return self._count("pose_fix", Outcome.REJECTED_INVALID)
+        try:
+            np.linalg.cholesky(0.5 * (RR + RR.T))
+        except np.linalg.LinAlgError:
+            return self._count("pose_fix", Outcome.REJECTED_INVALID)
+        event = _PoseFix(
+            (self._events[-1].key[0], 1, self._next_seq()),
+            zz.reshape(3, 1).copy(),
+            0.5 * (RR + RR.T),
+        )
+        self._append(event)
+        assert event.outcome is not None
+        return event.outcome
+
     def drop_clone(self, clone_id: int) -> None:
         """Remove a clone (and its rows and columns of P) from the state."""
         if not self._events or self._pose_columns(clone_id) is None:
@@ -731,7 +772,9 @@ class NavigationFilter:
         counts[outcome] = counts.get(outcome, 0) + 1
         return outcome
 
-    def _set_outcome(self, event: _Depth | _RelPose, sensor: str, outcome: Outcome) -> None:
+    def _set_outcome(
+        self, event: _Depth | _RelPose | _PoseFix, sensor: str, outcome: Outcome
+    ) -> None:
         """Record an event's outcome; on replay a changed decision moves the count."""
         if event.outcome == outcome:
             return
@@ -857,6 +900,8 @@ class NavigationFilter:
             self._remove(event.clone_id)
         elif isinstance(event, _RelPose):
             self._set_outcome(event, "relative_pose", self._update_relative(event))
+        elif isinstance(event, _PoseFix):
+            self._set_outcome(event, "pose_fix", self._update_fix(event))
 
     def _gyro_after(self, index: int) -> tuple[float, float, float]:
         """The gyro reading of the IMU sample covering the stamp of events[index]."""
@@ -974,6 +1019,13 @@ class NavigationFilter:
         H[:, ia] = Ja
         H[:, ib] += Jb
         return self._kalman_update(event.z, hx, H, event.R, self._gate_rel, relative_pose_residual)
+
+    def _update_fix(self, event: _PoseFix) -> Outcome:
+        x: FloatArray = self._kf.x
+        H = np.zeros((3, x.shape[0]))
+        H[0, _POSE[0]] = H[1, _POSE[1]] = H[2, _POSE[2]] = 1.0
+        hx = x[_POSE, :].copy()
+        return self._kalman_update(event.z, hx, H, event.R, self._gate_fix, relative_pose_residual)
 
     def _pose_columns(self, clone_id: int | None) -> list[int] | None:
         if clone_id is None:

@@ -40,6 +40,7 @@ from navigation.models import N_STATE, YAW, X, Y, Z
 from navigation.scan_matching import (
     IcpConfig,
     NoRegistration,
+    Scan,
     ScanAssembler,
     ScanAssemblerConfig,
     ScanMatcher,
@@ -80,6 +81,112 @@ class NavigationTrack:
         )
 
 
+class Navigator:
+    """The pipeline (module docstring) as an object fed one message at a time.
+
+    The autonomy holds one of these in the loop: :meth:`handle` takes every sensor
+    message and thruster command as it arrives and returns the horizontal-sonar turn
+    it completed, if any (motion corrected, for the autonomy's own perception);
+    :attr:`nav` is the filter. :func:`run_navigation` runs one over a recording.
+    """
+
+    def __init__(
+        self,
+        initial_pose: tuple[float, float, float, float],
+        *,
+        scan_matching: bool = True,
+        filter_config: FilterConfig | None = None,
+        assembler_config: ScanAssemblerConfig | None = None,
+        icp_config: IcpConfig | None = None,
+        registration_covariance_scale: float = 1.0,
+        sonar_range_noise_m: float = 0.05,
+        inconsistency_exponent: float = 0.0,
+        record: bool = True,
+    ) -> None:
+        cfg = filter_config or default_filter_config()
+        x0 = np.zeros(N_STATE)
+        x0[X], x0[Y], x0[Z], x0[YAW] = initial_pose
+        self.nav = NavigationFilter(cfg, x0=x0)
+        self.scan_matching = scan_matching
+        self.assembler = ScanAssembler(assembler_config)
+        self.matcher = ScanMatcher(icp_config)
+        self.track = NavigationTrack()
+        self.record = record
+        self._scale = registration_covariance_scale
+        self._noise_m = sonar_range_noise_m
+        self._exponent = inconsistency_exponent
+        self._clone_of: tuple[int, int] | None = None  # (clone id, reference stamp)
+        self._outcomes: dict[str, int] = {}
+        self._next_record: int | None = None
+
+    def handle(self, msg: object) -> Scan | None:
+        """Feed one message; the completed horizontal-sonar turn, if this beam ended one."""
+        nav = self.nav
+        if isinstance(msg, ImuSample):
+            nav.predict_imu(msg)
+            stamp = nav.stamp_ns
+            if (
+                self.record
+                and stamp is not None
+                and (self._next_record is None or stamp >= self._next_record)
+            ):
+                _record(self.track, nav)
+                self._next_record = stamp + RECORD_EVERY_NS
+        elif isinstance(msg, DepthSample):
+            nav.update_depth(msg)
+        elif isinstance(msg, TiltSample):
+            nav.set_tilt(msg)
+        elif isinstance(msg, ThrusterCommand):
+            nav.set_command(msg)
+        elif isinstance(msg, HorizontalSonarBeam) and self.scan_matching:
+            if nav.stamp_ns is None:
+                return None
+            p = nav.pose()
+            scan = self.assembler.add_beam(msg, (p.x, p.y, p.yaw))
+            if scan is not None:
+                self._register(scan)
+            return scan
+        return None
+
+    def _register(self, scan: Scan) -> None:
+        nav = self.nav
+        result = self.matcher.match(scan)
+        usable = self.matcher.previous is scan  # the target of the next registration
+        new = _clone(nav, scan.reference_ns) if usable else -1
+        clone_of = self._clone_of
+        outcomes = self._outcomes
+        if (
+            not isinstance(result, NoRegistration)
+            and new >= 0
+            and clone_of is not None
+            and clone_of[1] == result.target_reference_ns
+        ):
+            cov = (
+                self._scale
+                * _inconsistency(result.rms_m, self._noise_m, self._exponent)
+                * result.covariance
+            )
+            out = nav.update_relative_pose(clone_of[0], new, result.pose, cov)
+            outcomes[str(out)] = outcomes.get(str(out), 0) + 1
+        elif not isinstance(result, NoRegistration):
+            outcomes["no_clone_of_target"] = outcomes.get("no_clone_of_target", 0) + 1
+        if usable:
+            if clone_of is not None and clone_of[0] in nav.clone_ids:
+                nav.drop_clone(clone_of[0])
+            self._clone_of = (new, scan.reference_ns) if new >= 0 else None
+
+    def counts(self) -> dict[str, Any]:
+        """What the filter, the assembler and the matcher accepted and rejected."""
+        nav = self.nav
+        return {
+            "filter": {k: vars(v).copy() for k, v in nav.stats.items()},
+            "relative_pose_outcomes": dict(self._outcomes),
+            "assembler": vars(self.assembler.stats).copy() if self.scan_matching else {},
+            "matcher": vars(self.matcher.stats).copy() if self.scan_matching else {},
+            "numerical_faults": nav.numerical_faults,
+        }
+
+
 def run_navigation(
     messages: Iterable[object],
     initial_pose: tuple[float, float, float, float],
@@ -94,66 +201,20 @@ def run_navigation(
 ) -> NavigationTrack:
     """Run the pipeline (module docstring) from ``initial_pose`` = (x, y, z, yaw), the
     tether's surveyed position and the heading the vehicle is lowered with."""
-    cfg = filter_config or default_filter_config()
-    x0 = np.zeros(N_STATE)
-    x0[X], x0[Y], x0[Z], x0[YAW] = initial_pose
-    nav = NavigationFilter(cfg, x0=x0)
-    assembler = ScanAssembler(assembler_config)
-    matcher = ScanMatcher(icp_config)
-    track = NavigationTrack()
-    clone_of: tuple[int, int] | None = None  # (clone id, reference stamp) of the target
-    outcomes: dict[str, int] = {}
-    next_record: int | None = None
+    navigator = Navigator(
+        initial_pose,
+        scan_matching=scan_matching,
+        filter_config=filter_config,
+        assembler_config=assembler_config,
+        icp_config=icp_config,
+        registration_covariance_scale=registration_covariance_scale,
+        sonar_range_noise_m=sonar_range_noise_m,
+        inconsistency_exponent=inconsistency_exponent,
+    )
     for msg in messages:
-        if isinstance(msg, ImuSample):
-            nav.predict_imu(msg)
-            stamp = nav.stamp_ns
-            if stamp is not None and (next_record is None or stamp >= next_record):
-                _record(track, nav)
-                next_record = stamp + RECORD_EVERY_NS
-        elif isinstance(msg, DepthSample):
-            nav.update_depth(msg)
-        elif isinstance(msg, TiltSample):
-            nav.set_tilt(msg)
-        elif isinstance(msg, ThrusterCommand):
-            nav.set_command(msg)
-        elif isinstance(msg, HorizontalSonarBeam) and scan_matching:
-            if nav.stamp_ns is None:
-                continue
-            p = nav.pose()
-            scan = assembler.add_beam(msg, (p.x, p.y, p.yaw))
-            if scan is None:
-                continue
-            result = matcher.match(scan)
-            usable = matcher.previous is scan  # the target of the next registration
-            new = _clone(nav, scan.reference_ns) if usable else -1
-            if (
-                not isinstance(result, NoRegistration)
-                and new >= 0
-                and clone_of is not None
-                and clone_of[1] == result.target_reference_ns
-            ):
-                cov = (
-                    registration_covariance_scale
-                    * _inconsistency(result.rms_m, sonar_range_noise_m, inconsistency_exponent)
-                    * result.covariance
-                )
-                out = nav.update_relative_pose(clone_of[0], new, result.pose, cov)
-                outcomes[str(out)] = outcomes.get(str(out), 0) + 1
-            elif not isinstance(result, NoRegistration):
-                outcomes["no_clone_of_target"] = outcomes.get("no_clone_of_target", 0) + 1
-            if usable:
-                if clone_of is not None and clone_of[0] in nav.clone_ids:
-                    nav.drop_clone(clone_of[0])
-                clone_of = (new, scan.reference_ns) if new >= 0 else None
-    track.counts = {
-        "filter": {k: vars(v).copy() for k, v in nav.stats.items()},
-        "relative_pose_outcomes": outcomes,
-        "assembler": vars(assembler.stats).copy() if scan_matching else {},
-        "matcher": vars(matcher.stats).copy() if scan_matching else {},
-        "numerical_faults": nav.numerical_faults,
-    }
-    return track
+        navigator.handle(msg)
+    navigator.track.counts = navigator.counts()
+    return navigator.track
 
 
 def _inconsistency(rms_m: float, noise_m: float, exponent: float) -> float:

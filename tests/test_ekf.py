@@ -676,3 +676,30 @@ def test_a_gyro_spike_is_held_out_and_counted() -> None:
     assert spiked.stats["imu"].rejected_gate == 1
     # The held reading equals the true one here, so the estimate is unaffected.
     assert spiked.pose().yaw == pytest.approx(clean.pose().yaw, abs=1e-12)
+
+
+def test_a_pose_fix_pulls_the_pose_gates_outliers_and_counts() -> None:
+    f = NavigationFilter(FilterConfig(), stamp_ns=0)
+    for k in range(1, 201):
+        f.predict_imu(imu(k * 10_000_000))
+    p_before = f.P[np.ix_([X, Y, YAW], [X, Y, YAW])].copy()
+    x_before = f.pose()
+    R = np.diag([0.05**2, 0.05**2, 0.01**2])
+    # within the gate: the pose moves toward the fix and its covariance shrinks
+    z = np.array([x_before.x + 0.1, x_before.y - 0.1, x_before.yaw + 0.01])
+    assert f.update_pose(z, R) == "accepted"
+    after = f.pose()
+    assert after.x > x_before.x
+    assert after.y < x_before.y
+    p_after = f.P[np.ix_([X, Y, YAW], [X, Y, YAW])]
+    assert np.all(np.diag(p_after) < np.diag(p_before))
+    # a fix 100 m away fails the gate, a NaN is invalid; neither moves the state
+    x_mid = f.x.copy()
+    assert f.update_pose(z + np.array([100.0, 0.0, 0.0]), R) == "rejected_gate"
+    assert f.update_pose(np.array([np.nan, 0.0, 0.0]), R) == "rejected_invalid"
+    assert f.update_pose(z, -R) == "rejected_invalid"
+    np.testing.assert_array_equal(f.x, x_mid)
+    stats = f.stats["pose_fix"]
+    assert (stats.accepted, stats.rejected_gate, stats.rejected_invalid) == (1, 1, 2)
+    with pytest.raises(NavigationInputError):
+        f.update_pose(np.zeros(2), R)
