@@ -452,6 +452,13 @@ class IcpConfig(BaseModel):
         0.02, ge=0, description="its square is added to each translation variance"
     )
     min_sigma_yaw_rad: float = Field(0.003, ge=0, description="its square is added to the yaw's")
+    residual_correlation_beams: int = Field(
+        0,
+        ge=0,
+        le=100,
+        description="half-width (in source returns) over which residuals are taken to be "
+        "correlated along the wall for the covariance; 0: independent (sigma^2 H^-1)",
+    )
 
     @field_validator("max_correspondence_m")
     @classmethod
@@ -529,6 +536,7 @@ class Registration:
     information_eigenvalues: FloatArray
     source_reference_ns: int | None = None
     target_reference_ns: int | None = None
+    map_sensitivity: FloatArray | None = None  # (k, 3, 3), see register_to_map
 
     @property
     def sigmas(self) -> FloatArray:
@@ -585,6 +593,8 @@ class _Pairs:
     res: FloatArray  # (m,)
     weight: FloatArray  # (m,)
     n_source: int
+    source_index: IntArray  # (m,) which source point each pair is
+    target_index: IntArray  # (m,) which target point it was paired with
 
     @property
     def count(self) -> int:
@@ -611,7 +621,7 @@ def _pairs(src: _Lines, tgt: _Lines, pose: FloatArray, gate_m: float, cfg: IcpCo
     arm = m - pose[:2]  # R p: the rotated source point, about the frame origin
     jac = np.stack([n[:, 0], n[:, 1], n[:, 1] * arm[:, 0] - n[:, 0] * arm[:, 1]], axis=1)
     weight = 1.0 / (1.0 + (res / cfg.robust_scale_m) ** 2)
-    return _Pairs(jac, res, weight, src.points.shape[0])
+    return _Pairs(jac, res, weight, src.points.shape[0], np.flatnonzero(ok), j[ok])
 
 
 def _translation_information(h: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -673,11 +683,33 @@ def register_points(
     config: IcpConfig | None = None,
 ) -> Registration | NoRegistration:
     """Register two planar point sets; see :func:`register` for the conventions."""
-    cfg = config or IcpConfig()
     src_pts = np.asarray(source_points, dtype=np.float64).reshape(-1, 2)
     tgt_pts = np.asarray(target_points, dtype=np.float64).reshape(-1, 2)
-    src_pts = src_pts[np.all(np.isfinite(src_pts), axis=1)]
     tgt_pts = tgt_pts[np.all(np.isfinite(tgt_pts), axis=1)]
+    result = _register_points(src_pts, tgt_pts, initial_guess, config or IcpConfig())
+    return result if isinstance(result, NoRegistration) else result[0]
+
+
+@dataclass(frozen=True)
+class _Solution:
+    """What :func:`_register_points` knows beyond the :class:`Registration`."""
+
+    pairs: _Pairs  # the last pairing
+    source: _Lines
+    target: _Lines
+    h_inverse: FloatArray  # inverse of the Gauss-Newton H on the observed subspace
+
+    def pairs_source_points(self, rot: FloatArray, pose: FloatArray) -> FloatArray:
+        """The paired source points moved by ``pose`` (rotation ``rot``), (m, 2)."""
+        out: FloatArray = self.source.points[self.pairs.source_index] @ rot.T + pose[:2]
+        return out
+
+
+def _register_points(
+    src_pts: FloatArray, tgt_pts: FloatArray, initial_guess: ArrayLike, cfg: IcpConfig
+) -> tuple[Registration, _Solution] | NoRegistration:
+    """:func:`register_points` on finite target points; also the last pairing."""
+    src_pts = src_pts[np.all(np.isfinite(src_pts), axis=1)]
     guess = np.asarray(initial_guess, dtype=np.float64).reshape(-1)
     if guess.shape != (3,) or not np.all(np.isfinite(guess)):
         return NoRegistration("bad_initial_guess", f"got {guess.tolist()}")
@@ -741,21 +773,22 @@ def register_points(
     dof = max(final.count - 3, 1)
     sigma2 = float(np.sum(final.weight * final.res**2)) / dof
     sigma2 = max(sigma2, cfg.min_residual_sigma_m**2)
-    info = h / sigma2
     weak, observed, eigvals = _weak_direction(h, cfg.degeneracy_ratio)
-    tiny = 1e-12 * max(float(np.trace(info)), 1.0) * np.eye(3)  # keeps inv() defined
-    if weak is None:
-        cov = np.linalg.inv(info + tiny)
+    h_inv = _observed_inverse(h, weak)
+    if cfg.residual_correlation_beams > 0:
+        meat = _residual_meat(final, cfg.residual_correlation_beams) * final.count / dof
+        cov = h_inv @ _floor_meat(meat, h, cfg.min_residual_sigma_m**2) @ h_inv
     else:
-        # Drop every bit of information along the weak direction (including its
-        # coupling with yaw) and put back only the configured, large variance.
+        cov = sigma2 * h_inv
+    if weak is not None:
+        # Every bit of information along the weak direction (including its coupling
+        # with yaw) is gone from h_inv; put back only the configured, large variance.
         u3 = np.array([weak[0], weak[1], 0.0])
-        p = np.eye(3) - np.outer(u3, u3)
-        cov = np.linalg.inv(p @ (info + tiny) @ p + np.outer(u3, u3) / cfg.degenerate_sigma_m**2)
+        cov = cov + np.outer(u3, u3) * cfg.degenerate_sigma_m**2
     cov = cov + np.diag([cfg.min_sigma_xy_m**2, cfg.min_sigma_xy_m**2, cfg.min_sigma_yaw_rad**2])
     cov = 0.5 * (cov + cov.T)
     inlier_fraction = final.count / src_pts.shape[0]
-    return Registration(
+    registration = Registration(
         pose=pose,
         covariance=cov,
         initial_guess=guess,
@@ -772,6 +805,58 @@ def register_points(
         observability_ratio=observed,
         information_eigenvalues=eigvals / sigma2,
     )
+    return registration, _Solution(final, src, tgt, h_inv)
+
+
+def _observed_inverse(h: FloatArray, weak: FloatArray | None) -> FloatArray:
+    """``H^-1``, or with a weak translation ``u`` the pseudo-inverse of ``H`` restricted
+    to the directions orthogonal to ``u`` (zero along ``u``)."""
+    tiny = 1e-12 * max(float(np.trace(h)), 1e-12) * np.eye(3)  # keeps inv() defined
+    if weak is None:
+        inv: FloatArray = np.asarray(np.linalg.inv(h + tiny), dtype=np.float64)
+        return inv
+    u3 = np.array([weak[0], weak[1], 0.0])
+    p = np.eye(3) - np.outer(u3, u3)
+    scale = max(float(np.trace(h)), 1e-12)
+    out: FloatArray = p @ np.linalg.inv(p @ (h + tiny) @ p + scale * np.outer(u3, u3)) @ p
+    return out
+
+
+def _residual_meat(pairs: _Pairs, bandwidth: int) -> FloatArray:
+    """The middle of the sandwich covariance ``H^-1 M H^-1`` of the robust fit.
+
+    ``M = sum_ij k(i, j) g_i g_j^T`` with ``g_i = w_i r_i J_i`` the score of pair i: its
+    Gauss-Newton gradient term. With independent residuals only ``i = j`` counts and
+    ``M`` is about ``sigma^2 H``, the textbook covariance. A 25-degree-tall beam slicing
+    a rough 3-D wall does not give independent residuals, though: neighbouring beams
+    hit the same bulge, so their residuals share a sign over a stretch of wall and the
+    textbook formula counts one error many times as if it averaged out. The Bartlett
+    kernel ``k = 1 - d / (bandwidth + 1)`` over ``d`` = the distance in source returns
+    (round the turn, which is closed) takes that correlation from the residuals
+    themselves (the Newey-West estimator; the kernel keeps ``M`` positive
+    semi-definite). Walls that are vertical and smooth give uncorrelated residuals
+    and about the textbook value.
+    """
+    g = pairs.jac * (pairs.weight * pairs.res)[:, None]
+    idx = pairs.source_index
+    d = np.abs(idx[:, None] - idx[None, :])
+    d = np.minimum(d, pairs.n_source - d)
+    k = np.clip(1.0 - d / (bandwidth + 1.0), 0.0, None)
+    out: FloatArray = g.T @ k @ g
+    return out
+
+
+def _floor_meat(meat: FloatArray, h: FloatArray, floor_sigma2: float) -> FloatArray:
+    """``meat`` raised (in the Loewner order) to at least ``floor_sigma2 * h``: the
+    sandwich never claims residuals smaller than :attr:`IcpConfig.min_residual_sigma_m`."""
+    tiny = 1e-12 * max(float(np.trace(h)), 1e-12) * np.eye(3)
+    chol = np.linalg.cholesky(h + tiny)
+    inv_chol = np.linalg.inv(chol)
+    n = inv_chol @ meat @ inv_chol.T
+    vals, vecs = np.linalg.eigh(0.5 * (n + n.T))
+    n = (vecs * np.maximum(vals, floor_sigma2)) @ vecs.T
+    out: FloatArray = chol @ n @ chol.T
+    return out
 
 
 def register(
@@ -799,6 +884,109 @@ def register(
         return result
     return replace(
         result, source_reference_ns=source.reference_ns, target_reference_ns=target.reference_ns
+    )
+
+
+# --------------------------------------------------------------------------- local maps
+
+
+@dataclass(frozen=True)
+class LocalMap:
+    """Earlier scans placed in the reference frame of one of them, the *anchor*.
+
+    ``placements[i]`` is ``T_anchor_scan`` of ``scans[i]`` (the anchor's own is zero);
+    the caller decides where they come from (a filter's estimates of the scans'
+    reference poses). A scan registered against the map yields its pose in the
+    anchor's frame (:func:`register_to_map`).
+    """
+
+    scans: tuple[Scan, ...]
+    placements: FloatArray  # (k, 3)
+    anchor: int
+
+    @classmethod
+    def build(cls, scans: Sequence[Scan], placements: ArrayLike, anchor: int = -1) -> LocalMap:
+        """Validate and freeze; ``anchor`` indexes ``scans`` (default the last)."""
+        poses = np.asarray(placements, dtype=np.float64).reshape(-1, 3)
+        if not scans or poses.shape[0] != len(scans):
+            raise InvalidInputError(
+                f"{len(scans)} scans but {poses.shape[0]} placements", field="placements"
+            )
+        if not np.all(np.isfinite(poses)):
+            raise InvalidInputError("placements must be finite", field="placements")
+        k = anchor % len(scans)
+        if not np.allclose(poses[k], 0.0, atol=1e-9):
+            raise InvalidInputError(
+                "the anchor's placement must be zero", field="placements", value=poses[k]
+            )
+        return cls(tuple(scans), poses.copy(), k)
+
+    @property
+    def anchor_scan(self) -> Scan:
+        return self.scans[self.anchor]
+
+    def points(self) -> tuple[FloatArray, IntArray]:
+        """Every scan's points in the anchor frame (n, 2) and which scan each is from."""
+        pts = [
+            transform_points(p, s.points) for s, p in zip(self.scans, self.placements, strict=True)
+        ]
+        labels = [np.full(s.points.shape[0], i, dtype=np.int64) for i, s in enumerate(self.scans)]
+        return np.concatenate(pts), np.concatenate(labels)
+
+
+def register_to_map(
+    source: Scan,
+    local_map: LocalMap,
+    initial_guess: ArrayLike,
+    config: IcpConfig | None = None,
+) -> Registration | NoRegistration:
+    """Align ``source`` to a :class:`LocalMap`: ``T_anchor_source`` with its covariance.
+
+    The conventions of :func:`register`, with the anchor scan as the target
+    (``target_reference_ns`` is the anchor's). The covariance is the registration's
+    own, given the placements; how the placements' errors move the result is in
+    ``map_sensitivity`` (one 3x3 per map scan: the derivative of the pose with
+    respect to that scan's placement ``(x, y, yaw)``), so that the caller, who knows
+    how uncertain the placements are, can add their share.
+
+    Linearised at the solution, the Gauss-Newton optimum satisfies
+    ``sum_i w_i J_i r_i = 0``. Moving scan j's placement by ``e`` moves its points and
+    each residual paired with them by ``-B_i e`` (``B_i`` the residual's derivative
+    with respect to the target point's placement), so the pose moves by
+    ``H^-1 sum_(i in j) w_i J_i B_i^T e``. When one scan makes the whole map the
+    sensitivity is the Jacobian of composing the source onto the moved scan, as it
+    must be.
+    """
+    cfg = config or IcpConfig()
+    tgt_pts, labels = local_map.points()
+    finite = np.all(np.isfinite(tgt_pts), axis=1)
+    tgt_pts, labels = tgt_pts[finite], labels[finite]
+    solved = _register_points(source.points, tgt_pts, initial_guess, cfg)
+    if isinstance(solved, NoRegistration):
+        return solved
+    result, sol = solved
+    pairs = sol.pairs
+    rot = _rot(float(result.pose[2]))
+    src_moved = sol.pairs_source_points(rot, result.pose)
+    n = sol.target.normals[pairs.target_index]
+    pair_labels = labels[pairs.target_index]
+    sens = np.zeros((len(local_map.scans), 3, 3))
+    for j, placement in enumerate(local_map.placements):
+        sel = pair_labels == j
+        if not np.any(sel):
+            continue
+        # The residual n . (moved - q) as scan j's placement (tx, ty, phi) moves:
+        # dq = dt + dphi * perp(q - t), with q about the moved source point.
+        arm = src_moved[sel] - placement[:2]
+        nj = n[sel]
+        b = np.stack([nj[:, 0], nj[:, 1], nj[:, 1] * arm[:, 0] - nj[:, 0] * arm[:, 1]], axis=1)
+        c = (pairs.jac[sel] * pairs.weight[sel, None]).T @ b
+        sens[j] = sol.h_inverse @ c
+    return replace(
+        result,
+        source_reference_ns=source.reference_ns,
+        target_reference_ns=local_map.anchor_scan.reference_ns,
+        map_sensitivity=sens,
     )
 
 
@@ -836,13 +1024,34 @@ class ScanMatcher:
             s.scans, s.registrations, s.degenerate, s.not_converged, dict(s.no_registration)
         )
 
-    def match(self, scan: Scan) -> Registration | NoRegistration:
-        """``T_previous_scan`` (the motion since the previous scan), or why there is none."""
+    def match(
+        self,
+        scan: Scan,
+        local_map: LocalMap | None = None,
+        initial_guess: ArrayLike | None = None,
+    ) -> Registration | NoRegistration:
+        """``T_previous_scan`` (the motion since the previous scan), or why there is none.
+
+        With ``local_map`` the scan is registered against that map instead
+        (:func:`register_to_map`, ``T_anchor_scan``); ``initial_guess`` defaults to the
+        dead-reckoned motion from the target (the anchor) to the scan. Either way a
+        usable scan becomes :attr:`previous`.
+        """
         st = self._stats
         st.scans += 1
         usable = scan.points.shape[0] >= self.config.min_points
-        if self.previous is None:
-            result: Registration | NoRegistration = (
+        if local_map is not None:
+            anchor = local_map.anchor_scan
+            guess = (
+                relative_pose(anchor.pose_reference_world, scan.pose_reference_world)
+                if initial_guess is None
+                else initial_guess
+            )
+            result: Registration | NoRegistration = register_to_map(
+                scan, local_map, guess, self.config
+            )
+        elif self.previous is None:
+            result = (
                 NoRegistration("no_previous_scan")
                 if usable
                 else NoRegistration(
@@ -850,7 +1059,7 @@ class ScanMatcher:
                 )
             )
         else:
-            result = register(scan, self.previous, None, self.config)
+            result = register(scan, self.previous, initial_guess, self.config)
         if isinstance(result, NoRegistration):
             st.no_registration[result.reason] = st.no_registration.get(result.reason, 0) + 1
         else:

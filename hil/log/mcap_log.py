@@ -739,6 +739,27 @@ class McapRecorder:
         channel_id = self._channel(msg.topic, SCHEMA_PREFIX + name, schema)
         self._add(channel_id, stamp, data)
 
+    def write_record(
+        self,
+        topic: str,
+        schema_name: str,
+        json_schema: Mapping[str, Any],
+        stamp_ns: int,
+        obj: Mapping[str, Any],
+    ) -> None:
+        """Record one JSON object of a schema of the caller's own (the autonomy's
+        estimates, map updates, loop closures and tree status). NaN is refused."""
+        self._live()
+        stamp = _enc_value("int", stamp_ns, "stamp_ns")
+        if stamp < 0:
+            raise LogError("stamp_ns must be >= 0", value=stamp)
+        try:
+            data = _dumps(obj)
+        except (TypeError, ValueError) as exc:
+            raise LogError(f"{schema_name} not JSON-encodable ({exc})", field=topic) from None
+        channel_id = self._channel(topic, schema_name, json_schema)
+        self._add(channel_id, stamp, data)
+
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write one MCAP Metadata record; each name at most once per file."""
         self._live()

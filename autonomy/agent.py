@@ -1,0 +1,830 @@
+"""The vehicle's mind between the behaviour tree and the sensors.
+
+:class:`Agent` owns what the behaviours act through:
+
+* the navigation filter (:class:`navigation.pipeline.Navigator`), fed every sensor
+  message; the sonar picture (:class:`perception.openings.LocalSonarMap`); slide images
+  from the radial sonar placed with the estimate, kept in a descriptor library;
+* the :class:`~navigation.topological_map.TopologicalMap` and the
+  :class:`~autonomy.pilot.Pilot` that drives from place to place;
+* health: when each sensor last spoke, collisions, energy used.
+
+The behaviours (:mod:`autonomy.behaviours`) call :meth:`explore_step`,
+:meth:`return_step`, :meth:`dock_step` and read :meth:`guard_reason`; each step method
+answers ``"running"``, ``"success"`` or ``"failure"``. Time is the sim clock carried by
+the messages; nothing here reads the wall clock or the ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from autonomy.control import ControlConfig, Controller, Goal, GoTo, Hold, picture
+from autonomy.mission import LoadedMission
+from autonomy.pilot import Arrival, Pilot, PilotConfig, Sense
+from hil.messages import (
+    CollisionEvent,
+    HorizontalSonarBeam,
+    ImuSample,
+    RadialSonarScan,
+    ThrusterCommand,
+)
+from hil.pose_history import PoseHistory, radial_scan_world_points
+from hil.simulator import SimulatorConfig
+from navigation.models import YAW, X, Y, Z
+from navigation.pipeline import Navigator
+from navigation.scan_matching import NoRegistration, compose, register_points, relative_pose
+from navigation.topological_map import LoopClosure, TopologicalMap, wrap
+from perception.builder import SlideImageBuilder
+from perception.config import LibraryConfig, SlideImageConfig
+from perception.library import DescriptorLibrary
+from perception.openings import LocalSonarMap
+from perception.scan import RadialScan
+from perception.slide_image import SlideImage
+
+FloatArray = NDArray[np.float64]
+Status = Literal["running", "success", "failure"]
+
+NS = 1_000_000_000
+
+
+@dataclass
+class Event:
+    """Something worth a line in the log (and a record in the MCAP)."""
+
+    stamp_ns: int
+    kind: str
+    text: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Traversal:
+    """The tunnel being followed: from which place, by which branch, which known edge
+    (None: a new tunnel), and which place is expected at its end."""
+
+    from_node: int
+    from_branch: int | None
+    edge: int | None
+    expect: int | None
+    landmarks: list[int] = field(default_factory=list)
+
+
+@dataclass
+class LoopClosureConfig:
+    gate_quantile: float = 0.999
+    place_sigma_m: float = 1.0
+    depth_gate_m: float = 3.0
+    heading_tolerance_deg: float = 35.0
+    max_rms_m: float = 0.25
+    min_inliers: float = 0.6
+    descriptor_threshold: float = 6.0
+    ratio: float = 0.85
+
+
+class Agent:
+    def __init__(
+        self,
+        mission: LoadedMission,
+        simulator: SimulatorConfig,
+        initial_pose: tuple[float, float, float, float],
+    ) -> None:
+        m = mission.mission
+        self.mission = mission
+        self.vehicle = m.vehicle
+        self.limits = m.limits
+        self.control = Controller(
+            simulator.vehicle,
+            ControlConfig(cruise_mps=m.vehicle.cruise_speed_mps, clearance_m=m.vehicle.clearance_m),
+        )
+        self.pilot = Pilot(
+            PilotConfig(survey_s=simulator.sensors.horizontal_sonar.turn_period_s * 1.1)
+        )
+        self.navigator = Navigator(initial_pose, record=False)
+        self.sonar = LocalSonarMap(window_s=simulator.sensors.horizontal_sonar.turn_period_s * 1.08)
+        self.max_range_m = simulator.sensors.horizontal_sonar.max_range_m
+        self.map = TopologicalMap()
+        self.loop = LoopClosureConfig()
+        self.slide_config = SlideImageConfig(spacing_m=2.0)
+        self.builder = SlideImageBuilder(self.slide_config)
+        self.library = DescriptorLibrary(self.slide_config.shape, LibraryConfig(depth_gate_m=3.0))
+        self.poses = PoseHistory(max_samples=3000)
+        self.events: list[Event] = []
+        self.goal: Goal = Hold()
+        self.stamp_ns = 0
+        self.at_node: int | None = None
+        self.traversal: Traversal | None = None
+        self.plan: list[tuple[int, int]] = []
+        self._pending_branch: tuple[int, int] | None = None
+        self.last_seen: dict[str, int] = {}
+        self.collisions = 0
+        self.energy_used_wh = 0.0
+        self.distance_m = 0.0
+        self.explore_started_ns: int | None = None
+        self.explore_start_m = 0.0
+        self.docked = False
+        self.counts: dict[str, int] = {
+            "arrivals": 0,
+            "junctions": 0,
+            "dead_ends": 0,
+            "bends": 0,
+            "loop_closures": 0,
+            "loop_candidates_rejected_ambiguous": 0,
+            "loop_candidates_rejected_registration": 0,
+            "relocalisations": 0,
+            "relocalisations_rejected": 0,
+            "landmarks": 0,
+            "landmark_matches": 0,
+            "landmark_matches_inconsistent": 0,
+            "unexpected_places": 0,
+        }
+        self._last_xy: FloatArray | None = None
+        self._last_cmd: ThrusterCommand | None = None
+        self._depth_target: float | None = -initial_pose[2]
+        self._dock_phase = "idle"
+        self._dock_attempts = 0
+        self._dock_deadline = 0
+        self._settle_from: int | None = None
+        self._scan_done = False
+        self._radial_pending: list[RadialSonarScan] = []
+        self._landmark_by_descriptor: dict[int, int] = {}
+
+    # -- sensing -------------------------------------------------------------------
+
+    def handle(self, msg: object) -> None:
+        nav = self.navigator
+        stamp = int(getattr(msg, "stamp_ns", self.stamp_ns))
+        self.stamp_ns = max(self.stamp_ns, stamp)
+        name = type(msg).__name__
+        if not isinstance(msg, ThrusterCommand | CollisionEvent):
+            self.last_seen[name] = stamp
+        scan = nav.handle(msg)
+        if scan is not None:
+            self._scan_done = True
+        if isinstance(msg, HorizontalSonarBeam) and nav.nav.stamp_ns is not None:
+            p = nav.nav.pose()
+            self.sonar.add_beam(msg, (p.x, p.y, p.yaw))
+        elif isinstance(msg, ImuSample) and nav.nav.stamp_ns is not None:
+            p = nav.nav.pose()
+            xy = np.array([p.x, p.y])
+            if self._last_xy is not None:
+                self.distance_m += float(np.linalg.norm(xy - self._last_xy))
+            self._last_xy = xy
+            self.poses.add(
+                stamp, np.array([p.x, p.y, p.z]), p.roll, p.pitch, p.yaw, self.distance_m
+            )
+        elif isinstance(msg, RadialSonarScan):
+            self._radial_pending.append(msg)  # placed once the estimate covers its last beam
+        elif isinstance(msg, CollisionEvent):
+            self.collisions += 1
+            self.log(stamp, "collision", "touched a wall", speed_mps=float(msg.speed_mps))
+        elif isinstance(msg, ThrusterCommand):
+            dt = 0.1
+            c = msg
+            load = abs(c.surge) ** 3 + abs(c.sway) ** 3 + abs(c.heave) ** 3 + abs(c.yaw) ** 3
+            power = self.vehicle.hotel_power_w + self.vehicle.propulsion_power_w * min(load, 1.0)
+            self.energy_used_wh += power * dt / 3600.0
+
+    def _place_radials(self) -> None:
+        keep = []
+        for msg in self._radial_pending:
+            if self.poses.covers(int(msg.stamp_ns)):
+                self._radial(msg)
+            elif self.stamp_ns - int(msg.stamp_ns) < 5 * NS:
+                keep.append(msg)
+        self._radial_pending = keep
+
+    def _radial(self, msg: RadialSonarScan) -> None:
+        placed = radial_scan_world_points(msg, self.poses)
+        if placed is None:
+            return
+        pts, origin, axis, path_m = placed
+        self._vertical_centre(msg)
+        if len(pts) < 8:
+            return
+        result = self.builder.add_scan(
+            RadialScan(
+                stamp_ns=int(msg.stamp_ns),
+                path_m=path_m,
+                origin_world=origin,
+                points_world=pts,
+                axis_world=axis,
+            )
+        )
+        if isinstance(result, SlideImage):
+            self._slide_image(result)
+
+    def _vertical_centre(self, msg: RadialSonarScan) -> None:
+        a = np.mod(msg.beam_angles_rad, 2 * math.pi)
+        r = msg.ranges_m
+        up = r[(np.minimum(a, 2 * math.pi - a) < math.radians(20)) & np.isfinite(r)]
+        down = r[(np.abs(a - math.pi) < math.radians(20)) & np.isfinite(r)]
+        if len(up) < 2 or len(down) < 2:
+            return
+        z = float(self.navigator.nav.x.reshape(-1)[Z])
+        mid = z + 0.5 * (float(np.median(up)) - float(np.median(down)))
+        target = -mid
+        limit = self.limits.max_depth_m
+        if limit is not None:
+            target = min(target, limit - 1.0)
+        prev = self._depth_target
+        self._depth_target = target if prev is None else prev + 0.4 * (target - prev)
+
+    def _slide_image(self, image: SlideImage) -> None:
+        trav = self.traversal
+        if trav is None or not self.pilot.on_leg:
+            return
+        nav = self.navigator.nav
+        p = nav.pose()
+        cov = nav.P[np.ix_([X, Y, YAW], [X, Y, YAW])]
+        if trav.edge is None:
+            # a new tunnel: recognise it against everything older than this tunnel
+            self._check_recognition(image, trav)
+            idx = self.library.add(image, {"traversal_from": trav.from_node})
+            if idx is not None:
+                lm = self.map.add_landmark(
+                    np.array([p.x, p.y, p.z]), cov, image.stamp_ns, idx, self.pilot.travelled_m
+                )
+                trav.landmarks.append(lm)
+                self._landmark_by_descriptor[idx] = lm
+                self.counts["landmarks"] += 1
+        elif self.mission.mission.return_to_tether.relocalise:
+            self._relocalise_on_edge(image, trav.edge)
+
+    def _landmark_of(self, index: int) -> int | None:
+        return self._landmark_by_descriptor.get(index)
+
+    def _best_matches(self, image: SlideImage, allowed: set[int] | None) -> list[tuple[float, int]]:
+        if len(self.library) == 0:
+            return []
+        idx, d, _ = self.library.distances_to(image)
+        out = []
+        for i, dist in zip(idx.tolist(), d.tolist(), strict=True):
+            lm = self._landmark_of(i)
+            if lm is None or (allowed is not None and lm not in allowed):
+                continue
+            out.append((float(dist), lm))
+        out.sort()
+        return out
+
+    def _confident(self, matches: list[tuple[float, int]]) -> tuple[int, float] | None:
+        """The best match if it is below threshold and clearly better than the best
+        match at another place (a repetitive tunnel answers several places alike)."""
+        if not matches or matches[0][0] >= self.loop.descriptor_threshold:
+            return None
+        best_d, best = matches[0]
+        bxy = self.map.nodes[best].xyz[:2]
+        for d, lm in matches[1:]:
+            if float(np.linalg.norm(self.map.nodes[lm].xyz[:2] - bxy)) > 6.0:
+                if best_d > self.loop.ratio * d:
+                    return None
+                break
+        return best, best_d
+
+    def _mahalanobis2_xy(self, node_xy: FloatArray, node_cov: FloatArray, extra_m: float) -> float:
+        nav = self.navigator.nav
+        p = nav.pose()
+        d = np.array([p.x, p.y]) - node_xy
+        S = nav.P[np.ix_([X, Y], [X, Y])] + node_cov[:2, :2] + extra_m**2 * np.eye(2)
+        return float(d @ np.linalg.solve(S, d))
+
+    def _check_recognition(self, image: SlideImage, trav: Traversal) -> None:
+        recent = set(trav.landmarks)
+        allowed = {
+            n.id for n in self.map.nodes.values() if n.kind == "landmark" and n.id not in recent
+        }
+        hit = self._confident(self._best_matches(image, allowed))
+        if hit is None:
+            return
+        lm, dist = hit
+        node = self.map.nodes[lm]
+        m2 = self._mahalanobis2_xy(node.xyz[:2], node.covariance_xy_yaw, 2.0)
+        self.counts["landmark_matches"] += 1
+        # On a new tunnel a recognised landmark means the tunnel is not new: the map
+        # has no way for that (tunnels meet at places), so it is logged and not used.
+        self.counts["landmark_matches_inconsistent"] += 1
+        self.log(
+            image.stamp_ns,
+            "landmark_rejected",
+            f"slide image matches landmark {lm} (KL {dist:.2f}, m2 {m2:.1f}) on a new"
+            " tunnel: inconsistent with the graph",
+            landmark=lm,
+            distance=dist,
+            mahalanobis2=m2,
+        )
+
+    def _relocalise_on_edge(self, image: SlideImage, edge_id: int) -> None:
+        edge = self.map.edges.get(edge_id)
+        if edge is None:
+            return
+        hit = self._confident(self._best_matches(image, set(edge.landmarks)))
+        if hit is None:
+            return
+        lm, dist = hit
+        node = self.map.nodes[lm]
+        nav = self.navigator.nav
+        p = nav.pose()
+        m2 = self._mahalanobis2_xy(node.xyz[:2], node.covariance_xy_yaw, 2.0)
+        self.counts["landmark_matches"] += 1
+        if m2 > chi2.ppf(self.loop.gate_quantile, 2):
+            self.counts["landmark_matches_inconsistent"] += 1
+            return
+        R = node.covariance_xy_yaw.copy()
+        R[:2, :2] += 1.5**2 * np.eye(2)  # a slide image places the vehicle to about a metre along
+        R[2, 2] = 1e4  # position only: yaw is left to the filter
+        outcome = nav.update_pose([node.xyz[0], node.xyz[1], p.yaw], R)
+        self.counts["relocalisations" if outcome == "accepted" else "relocalisations_rejected"] += 1
+        self.log(
+            image.stamp_ns,
+            "relocalised",
+            f"landmark {lm} (KL {dist:.2f}): {outcome}",
+            landmark=lm,
+            outcome=str(outcome),
+        )
+
+    # -- the control tick ----------------------------------------------------------
+
+    def sense(self) -> Sense:
+        nav = self.navigator.nav
+        x = nav.x.reshape(-1)
+        pose = (float(x[X]), float(x[Y]), float(x[YAW]))
+        pts = self.sonar.points_body(pose)
+        pic = picture(pts, pose[2], self.control.config, self.max_range_m)
+        cov = nav.P[np.ix_([X, Y, YAW], [X, Y, YAW])].copy()
+        return Sense(self.stamp_ns, x.copy(), cov, pic, pts)
+
+    def command(self, goal: Goal | None = None) -> ThrusterCommand:
+        """The thruster command for this tick (the behaviours set :attr:`goal`)."""
+        self._place_radials()
+        sense = self.sense()
+        g = goal or self.goal
+        self.control.depth_target_m = self._depth_target
+        cmd = self.control.command(g, sense.x, sense.picture, sense.points_body, self.stamp_ns)
+        self._last_cmd = cmd
+        return cmd
+
+    def drive(self) -> None:
+        """Let the pilot choose the goal for this tick."""
+        if self.pilot.state in ("idle",):
+            self.goal = Hold()
+            return
+        self.goal = self.pilot.tick(self.sense())
+
+    def log(self, stamp_ns: int, kind: str, text: str, **data: Any) -> None:
+        self.events.append(Event(stamp_ns, kind, text, data))
+
+    # -- places --------------------------------------------------------------------
+
+    def _pose_now(self) -> tuple[FloatArray, FloatArray]:
+        nav = self.navigator.nav
+        x = nav.x.reshape(-1)
+        return np.array([x[X], x[Y], x[Z]]), nav.P[np.ix_([X, Y, YAW], [X, Y, YAW])].copy()
+
+    def begin_undock(self) -> None:
+        self.pilot.survey_here(self.stamp_ns)
+        self.pilot.axis = float(self.navigator.nav.x.reshape(-1)[YAW])
+
+    def undock_step(self, distance_m: float) -> Status:
+        if self.map.tether() is None:
+            self.drive()
+            arrival = self.pilot.arrival
+            if arrival is None:
+                return "running"
+            self.pilot.arrival = None
+            yaw = float(arrival.scan_pose[2])
+            headings = [
+                h for h in arrival.headings_rad if abs(wrap(h - (yaw + math.pi))) > math.radians(30)
+            ]
+            if not headings:
+                headings = [yaw]
+            nid = self.map.add_place(
+                "tether",
+                arrival.xyz,
+                arrival.covariance_xy_yaw,
+                arrival.stamp_ns,
+                headings,
+                scan_points=arrival.scan_points,
+                scan_pose=arrival.scan_pose,
+            )
+            self.at_node = nid
+            branch = self.map.nodes[nid].branch_towards(yaw, math.pi)
+            assert branch is not None
+            self._leave(nid, branch, None)
+            self.log(
+                self.stamp_ns,
+                "place",
+                f"tether {nid} surveyed: {len(headings)} opening(s)",
+                node=nid,
+            )
+            self.log(self.stamp_ns, "undock", "leaving the tether")
+            return "running"
+        self.drive()
+        if self.pilot.travelled_m >= distance_m or not self.pilot.on_leg:
+            return "success"  # a place reached this early is for explore to put on the map
+        return "running"
+
+    def _leave(self, node: int, branch: int, edge: int | None) -> None:
+        n = self.map.nodes[node]
+        expect = None if edge is None else self.map.edges[edge].other(node)
+        self.traversal = Traversal(node, branch, edge, expect)
+        self.at_node = None
+        pos, _ = self._pose_now()
+        self.pilot.take(n.branches[branch].heading_rad, pos[:2])
+
+    def _arrive(self, arrival: Arrival) -> int:
+        """Put an arrival into the map; returns the place the vehicle is now at."""
+        trav = self.traversal
+        assert trav is not None
+        self.counts["arrivals"] += 1
+        self.counts["junctions" if arrival.kind == "junction" else "dead_ends"] += 1
+        self.counts["bends"] = self.pilot.bends
+        if trav.expect is not None:
+            node = trav.expect
+            n = self.map.nodes.get(node)
+            if n is None:
+                return self._new_place(arrival, trav)
+            expected_kind = "dead_end" if n.kind in ("dead_end", "tether") else "junction"
+            if expected_kind != arrival.kind:
+                self.counts["unexpected_places"] += 1
+                self.log(
+                    arrival.stamp_ns,
+                    "unexpected_place",
+                    f"expected a {expected_kind} at place {node}, found a {arrival.kind}",
+                )
+            self._relocalise_at(node, arrival)
+            self.traversal = None
+            return node
+        return self._new_place(arrival, trav)
+
+    def _new_place(self, arrival: Arrival, trav: Traversal) -> int:
+        nid = self.map.add_place(
+            arrival.kind,
+            arrival.xyz,
+            arrival.covariance_xy_yaw,
+            arrival.stamp_ns,
+            arrival.headings_rad,
+            scan_points=arrival.scan_points,
+            scan_pose=arrival.scan_pose,
+        )
+        bi = self.map.ensure_branch(nid, arrival.arrived_heading_rad)
+        if trav.from_branch is not None:
+            self.map.connect(
+                trav.from_node, trav.from_branch, nid, bi, arrival.path_xy, trav.landmarks
+            )
+        self.traversal = None
+        self.log(
+            arrival.stamp_ns,
+            "place",
+            f"new {arrival.kind} {nid} with {len(arrival.headings_rad)} opening(s)",
+            node=nid,
+        )
+        if arrival.kind == "junction":
+            kept = self._recognise(nid, arrival)
+            if kept is not None:
+                return kept
+        return nid
+
+    def _register_to(self, node: int, arrival: Arrival) -> Any:
+        n = self.map.nodes[node]
+        if (
+            n.scan_points is None
+            or n.scan_pose is None
+            or len(n.scan_points) < 20
+            or len(arrival.scan_points) < 20
+        ):
+            return NoRegistration("too_few_points")
+        guess = relative_pose(n.scan_pose, arrival.scan_pose)
+        return register_points(arrival.scan_points, n.scan_points, guess)
+
+    def _recognise(self, new: int, arrival: Arrival) -> int | None:
+        """Is the junction just found one already in the map? Odometry (a Mahalanobis
+        gate on position), depth, structure (the same openings) and geometry (its turn of
+        sonar registers onto the stored one) must all agree, for exactly one place."""
+        cfg = self.loop
+        gate = chi2.ppf(cfg.gate_quantile, 2)
+        tol = math.radians(cfg.heading_tolerance_deg)
+        cands = []
+        for n in list(self.map.places()):
+            if n.id == new or n.kind != "junction":
+                continue
+            m2 = self._mahalanobis2_xy(n.xyz[:2], n.covariance_xy_yaw, cfg.place_sigma_m)
+            if m2 > gate or abs(float(n.xyz[2] - arrival.xyz[2])) > cfg.depth_gate_m:
+                continue
+            heads = arrival.headings_rad
+            if len(n.branches) != len(heads) or not all(
+                n.branch_towards(h, tol) is not None for h in heads
+            ):
+                continue
+            reg = self._register_to(n.id, arrival)
+            if (
+                isinstance(reg, NoRegistration)
+                or not reg.converged
+                or reg.rms_m > cfg.max_rms_m
+                or reg.inlier_fraction < cfg.min_inliers
+            ):
+                self.counts["loop_candidates_rejected_registration"] += 1
+                continue
+            cands.append((n.id, m2, reg))
+        if not cands:
+            return None
+        if len(cands) > 1:
+            self.counts["loop_candidates_rejected_ambiguous"] += 1
+            self.log(
+                arrival.stamp_ns,
+                "loop_rejected",
+                f"junction {new} resembles {len(cands)} places: ambiguous",
+            )
+            return None
+        old, m2, reg = cands[0]
+        n = self.map.nodes[old]
+        assert n.scan_pose is not None
+        z = compose(n.scan_pose, reg.pose)
+        correction = z - arrival.scan_pose
+        correction[2] = wrap(float(correction[2]))
+        R = n.covariance_xy_yaw + reg.covariance
+        outcome = self.navigator.nav.update_pose(z, R)
+        closure = LoopClosure(
+            arrival.stamp_ns,
+            old,
+            new,
+            m2,
+            float(reg.rms_m),
+            float(reg.inlier_fraction),
+            (float(correction[0]), float(correction[1]), float(correction[2])),
+            len(cands),
+            {"pose_fix": str(outcome), "branches": len(n.branches)},
+        )
+        self.map.merge(old, new, closure)
+        self.counts["loop_closures"] += 1
+        self.log(
+            arrival.stamp_ns,
+            "loop_closure",
+            f"junction {new} is place {old}: m2 {m2:.1f}, scan rms {reg.rms_m:.2f} m,"
+            f" correction {math.hypot(correction[0], correction[1]):.2f} m",
+            kept=old,
+            merged=new,
+            mahalanobis2=m2,
+            rms_m=float(reg.rms_m),
+            pose_fix=str(outcome),
+        )
+        return old
+
+    def _relocalise_at(self, node: int, arrival: Arrival) -> None:
+        reg = self._register_to(node, arrival)
+        n = self.map.nodes[node]
+        if isinstance(reg, NoRegistration) or not reg.converged or reg.inlier_fraction < 0.5:
+            self.counts["relocalisations_rejected"] += 1
+            return
+        assert n.scan_pose is not None
+        z = compose(n.scan_pose, reg.pose)
+        outcome = self.navigator.nav.update_pose(z, n.covariance_xy_yaw + reg.covariance)
+        self.counts["relocalisations" if outcome == "accepted" else "relocalisations_rejected"] += 1
+        self.log(
+            arrival.stamp_ns,
+            "relocalised",
+            f"at place {node}: {outcome}",
+            node=node,
+            outcome=str(outcome),
+        )
+
+    # -- exploring -------------------------------------------------------------------
+
+    def _handle_arrival(self) -> None:
+        arrival = self.pilot.arrival
+        if arrival is None:
+            return
+        self.pilot.arrival = None
+        self.at_node = self._arrive(arrival)
+
+    def begin_explore(self) -> None:
+        self.explore_started_ns = self.stamp_ns
+        self.explore_start_m = self.distance_m
+
+    def explore_step(
+        self,
+        strategy: str,
+        max_distance_m: float | None,
+        max_time_s: float | None,
+        stop_when_no_frontier: bool,
+    ) -> Status:
+        self.drive()
+        self._handle_arrival()
+        if self.at_node is None:
+            return "running"
+        # at a place: continue a planned route, or choose the next frontier
+        if self.plan:
+            node, edge = self.plan.pop(0)
+            if node == self.at_node and edge in self.map.edges:
+                self._leave(node, self.map.edges[edge].branch_at(node), edge)
+                return "running"
+            self.plan = []  # off the planned route (a place was not where expected)
+        started = self.explore_started_ns or 0
+        if max_time_s is not None and (self.stamp_ns - started) / NS >= max_time_s:
+            self.log(self.stamp_ns, "explore_done", "exploration time budget used")
+            return "success"
+        if max_distance_m is not None and self.distance_m - self.explore_start_m >= max_distance_m:
+            self.log(self.stamp_ns, "explore_done", "exploration distance budget used")
+            return "success"
+        target = self._choose_frontier(strategy)
+        if target is None:
+            self.log(self.stamp_ns, "explore_done", "no frontier left")
+            return "success" if stop_when_no_frontier else "running"
+        node, branch = target
+        if node == self.at_node:
+            self._leave(node, branch, None)
+        else:
+            route = self.map.route(self.at_node, node)
+            if not route:
+                self.map.mark(node, branch, "recess")
+                return "running"
+            self.plan = route[1:]
+            first_node, first_edge = route[0]
+            self._leave(first_node, self.map.edges[first_edge].branch_at(first_node), first_edge)
+            self._pending_branch = (node, branch)
+        return "running"
+
+    def _choose_frontier(self, strategy: str) -> tuple[int, int] | None:
+        frontier = self.map.frontier()
+        if not frontier or self.at_node is None:
+            return None
+        pending = self._pending_branch
+        if pending is not None and pending[0] == self.at_node and pending in frontier:
+            self._pending_branch = None
+            return pending
+        dist, _ = self.map.distances_from(self.at_node)
+        reachable = [f for f in frontier if f[0] in dist]
+        if not reachable:
+            return None
+        if strategy == "depth_first":
+            return max(reachable, key=lambda f: (self.map.nodes[f[0]].stamp_ns, -f[1]))
+        if strategy == "breadth_first":
+            return min(reachable, key=lambda f: (self.map.nodes[f[0]].stamp_ns, f[1]))
+        here = self.map.nodes[self.at_node]
+        yaw = float(self.navigator.nav.x.reshape(-1)[YAW])
+
+        def cost(f: tuple[int, int]) -> tuple[float, float, int]:
+            turn = (
+                abs(wrap(self.map.nodes[f[0]].branches[f[1]].heading_rad - yaw))
+                if f[0] == here.id
+                else 0.0
+            )
+            return (dist[f[0]], turn, f[1])
+
+        return min(reachable, key=cost)
+
+    # -- returning -------------------------------------------------------------------
+
+    def home_distance_m(self) -> float | None:
+        """Estimated length of the way home from here along the map."""
+        tether = self.map.tether()
+        if tether is None:
+            return None
+        if self.at_node is not None:
+            return self.map.route_length(self.at_node, tether)
+        trav = self.traversal
+        if trav is None:
+            return None
+        back = self.map.route_length(trav.from_node, tether)
+        if back is None:
+            return None
+        return back + self.pilot.travelled_m
+
+    def begin_return(self) -> None:
+        self.plan = []
+        self._pending_branch = None
+        trav = self.traversal
+        if self.at_node is None and trav is not None and self.pilot.on_leg:
+            # turn back the way we came, expecting the place we left
+            pos, _ = self._pose_now()
+            self.traversal = Traversal(trav.from_node, None, None, trav.from_node)
+            self.pilot.take(wrap(self.pilot.axis + math.pi), pos[:2])
+            self.log(self.stamp_ns, "return", f"turning back to place {trav.from_node}")
+        elif self.at_node is None and trav is not None:
+            self.traversal = Traversal(trav.from_node, trav.from_branch, trav.edge, trav.expect)
+
+    def return_step(self) -> Status:
+        self.drive()
+        self._handle_arrival()
+        tether = self.map.tether()
+        if tether is None:
+            return "failure"
+        t = self.map.nodes[tether]
+        if self.at_node is None:
+            trav = self.traversal
+            if trav is not None and trav.expect == tether:
+                pos, _ = self._pose_now()
+                if float(np.linalg.norm(pos[:2] - t.xyz[:2])) < 4.0:
+                    self.pilot.hold()
+                    self.at_node = tether
+                    self.traversal = None
+                    return "success"
+            if self.pilot.state == "idle" and self.pilot.arrival is None:
+                return "failure"
+            return "running"
+        if self.at_node == tether:
+            return "success"
+        route = self.map.route(self.at_node, tether)
+        if route is None:
+            self.log(
+                self.stamp_ns, "no_way_home", f"no route from place {self.at_node} to the tether"
+            )
+            return "failure"
+        node, edge = route[0]
+        self._leave(node, self.map.edges[edge].branch_at(node), edge)
+        return "running"
+
+    # -- docking ---------------------------------------------------------------------
+
+    def begin_dock(self) -> None:
+        self._dock_phase = "survey"
+        self._dock_attempts += 1
+        self.pilot.survey_here(self.stamp_ns)
+        self._dock_deadline = self.stamp_ns + 180 * NS
+
+    def dock_step(self, tolerance_m: float, max_attempts: int) -> Status:
+        tether = self.map.tether()
+        if tether is None:
+            return "failure"
+        t = self.map.nodes[tether]
+        nav = self.navigator.nav
+        x = nav.x.reshape(-1)
+        if self._dock_phase == "survey":
+            self.pilot.axis = float(x[YAW])
+            self.goal = self.pilot.tick(self.sense())
+            arrival = self.pilot.arrival
+            if arrival is None:
+                return "running"
+            self.pilot.arrival = None
+            self._relocalise_at(tether, arrival)
+            self._dock_phase = "approach"
+            self._settle_from = None
+        if self._dock_phase == "approach":
+            self.goal = GoTo(
+                float(t.xyz[0]),
+                float(t.xyz[1]),
+                0.15,
+                float(t.scan_pose[2]) if t.scan_pose is not None else None,
+            )
+            x = nav.x.reshape(-1)
+            d = math.hypot(float(x[X] - t.xyz[0]), float(x[Y] - t.xyz[1]))
+            speed = math.hypot(float(x[4]), float(x[5]))
+            if d < 0.5 * tolerance_m and speed < 0.05:
+                if self._settle_from is None:
+                    self._settle_from = self.stamp_ns
+                elif self.stamp_ns - self._settle_from > 3 * NS:
+                    self.docked = True
+                    self.goal = Hold()
+                    self.log(self.stamp_ns, "docked", f"at the tether (estimated {d:.2f} m)")
+                    return "success"
+            else:
+                self._settle_from = None
+            if self.stamp_ns > self._dock_deadline:
+                if self._dock_attempts >= max_attempts:
+                    self.log(self.stamp_ns, "dock_failed", "docking attempts exhausted")
+                    return "failure"
+                self.begin_dock()
+            return "running"
+        return "running"
+
+    # -- the guard -------------------------------------------------------------------
+
+    def guard_reason(self) -> str | None:
+        """Why the vehicle must head home now (None: it need not)."""
+        lim = self.limits
+        now = self.stamp_ns
+        for sensor in ("ImuSample", "DepthSample", "HorizontalSonarBeam"):
+            seen = self.last_seen.get(sensor)
+            if seen is not None and (now - seen) / NS > lim.sensor_timeout_s:
+                return f"{sensor} silent for {(now - seen) / NS:.0f} s"
+        if self.collisions:
+            return "collision"
+        depth = -float(self.navigator.nav.x.reshape(-1)[Z])
+        if lim.max_depth_m is not None and depth > lim.max_depth_m:
+            return f"depth {depth:.1f} m beyond the limit {lim.max_depth_m:.0f} m"
+        home = self.home_distance_m()
+        if home is None:
+            return None
+        speed = self.vehicle.cruise_speed_mps
+        places = max(1, len(self.map.places()))
+        time_home = (
+            lim.return_margin * (home / speed + min(places, 20) * self.pilot.config.survey_s)
+            + 240.0
+        )
+        left = lim.duration_s - now / NS
+        if left <= time_home:
+            return f"time: {left:.0f} s left, {time_home:.0f} s needed to get home"
+        cruise_power = self.vehicle.hotel_power_w + self.vehicle.propulsion_power_w * 0.12
+        energy_home = lim.return_margin * cruise_power * time_home / 3600.0
+        left_wh = self.vehicle.energy_wh * (1.0 - lim.energy_reserve_fraction) - self.energy_used_wh
+        if left_wh <= energy_home:
+            return (
+                f"energy: {left_wh:.1f} Wh above the reserve, {energy_home:.1f} Wh needed"
+                " to get home"
+            )
+        return None

@@ -1,0 +1,276 @@
+"""The pilot: follows a tunnel until it reaches a place, and says what the place is.
+
+It is told to *take* a heading (a branch of the place it is at); it turns to it,
+follows the tunnel whose axis it tracks from the sonar openings, and watches for:
+
+* a side opening that stays for ``confirm_ticks`` control ticks (a junction or a bend
+  ahead): it goes on until the opening is abeam (the middle of the junction);
+* the way ahead closing in (a dead end, or a bend too sharp to see round).
+
+Either way it then *surveys*: holds still for one full turn of the horizontal sonar so
+the openings are seen from one point, without motion smear, and classifies them:
+three or more openings a junction, two a bend (it follows on, nothing is reported),
+one a dead end. The report (:class:`Arrival`) carries the survey's openings in world
+headings, the turn of sonar returns (the place's fingerprint for recognising it
+again) and the path followed since leaving the last place.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from autonomy.control import Follow, Goal, GoTo, Hold, Picture, Turn, nearest_opening
+from perception.openings import Opening, wrap
+
+FloatArray = NDArray[np.float64]
+PilotState = Literal["idle", "turning", "following", "centring", "surveying", "holding"]
+
+
+class PilotConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    confirm_ticks: int = Field(12, ge=1, description="ticks a side opening must persist")
+    dead_end_ticks: int = Field(10, ge=1)
+    dead_end_free_m: float = Field(2.2, gt=0, description="free range ahead that ends a tunnel")
+    side_min_deg: float = Field(40.0, gt=0, lt=90)
+    abeam_deg: float = Field(80.0, gt=0, lt=180)
+    centring_max_m: float = Field(6.0, gt=0)
+    leave_m: float = Field(5.0, gt=0, description="travel from a place before looking for the next")
+    survey_s: float = Field(6.6, gt=0, description="one full turn of the horizontal sonar")
+    merge_deg: float = Field(40.0, gt=0, description="openings closer than this are one")
+    axis_tracking: float = Field(0.15, gt=0, le=1)
+    turn_done_deg: float = Field(12.0, gt=0)
+    path_step_m: float = Field(0.5, gt=0)
+
+
+@dataclass
+class Arrival:
+    kind: Literal["junction", "dead_end"]
+    stamp_ns: int
+    xyz: FloatArray
+    covariance_xy_yaw: FloatArray
+    headings_rad: list[float]
+    arrived_heading_rad: float  # the heading back along the tunnel just followed
+    scan_points: FloatArray
+    scan_pose: FloatArray
+    path_xy: FloatArray
+
+
+@dataclass
+class Sense:
+    """What the pilot is given each tick (all estimated, nothing true)."""
+
+    stamp_ns: int
+    x: FloatArray  # the filter state
+    covariance_xy_yaw: FloatArray
+    picture: Picture
+    points_body: FloatArray
+
+
+@dataclass
+class _Leg:
+    start_xy: FloatArray
+    path: list[FloatArray] = field(default_factory=list)
+    travelled_m: float = 0.0
+
+
+class Pilot:
+    def __init__(self, config: PilotConfig | None = None) -> None:
+        self.config = config or PilotConfig()
+        self.state: PilotState = "idle"
+        self.axis = 0.0
+        self.arrival: Arrival | None = None
+        self.bends = 0
+        self._leg: _Leg | None = None
+        self._side_ticks = 0
+        self._end_ticks = 0
+        self._centring_from: FloatArray | None = None
+        self._survey_until: int | None = None
+        self._hold_goal: Goal = Hold()
+        self._quiet_from: FloatArray | None = None  # no place is looked for near here
+
+    # -- commands from the behaviours ------------------------------------------------
+
+    def take(self, heading_rad: float, xy: FloatArray) -> None:
+        """Leave the current place along ``heading_rad``."""
+        self.axis = wrap(heading_rad)
+        self.state = "turning"
+        self.arrival = None
+        start = np.asarray(xy, dtype=np.float64)[:2].copy()
+        self._leg = _Leg(start, [start.copy()])
+        self._quiet_from = start.copy()
+        self._side_ticks = self._end_ticks = 0
+
+    def hold(self, goal: Goal | None = None) -> None:
+        self.state = "holding"
+        self._hold_goal = goal or Hold()
+
+    def survey_here(self, stamp_ns: int) -> None:
+        """Survey where the vehicle is (e.g. at the tether before undocking)."""
+        self.state = "surveying"
+        self._survey_until = stamp_ns + round(self.config.survey_s * 1e9)
+        self.arrival = None
+
+    @property
+    def travelled_m(self) -> float:
+        return 0.0 if self._leg is None else self._leg.travelled_m
+
+    @property
+    def on_leg(self) -> bool:
+        return self.state in ("turning", "following", "centring")
+
+    def leg_path(self) -> FloatArray:
+        if self._leg is None or not self._leg.path:
+            return np.zeros((0, 2))
+        return np.array(self._leg.path)
+
+    # -- the tick --------------------------------------------------------------------
+
+    def tick(self, sense: Sense) -> Goal:
+        cfg = self.config
+        x = sense.x
+        xy = np.array([float(x[0]), float(x[1])])
+        yaw = float(x[3])
+        pic = sense.picture
+        if self._leg is not None and self.on_leg:
+            last = self._leg.path[-1]
+            step = float(np.linalg.norm(xy - last))
+            if step >= cfg.path_step_m:
+                self._leg.path.append(xy.copy())
+                self._leg.travelled_m += step
+        if self.state == "turning":
+            if abs(wrap(self.axis - yaw)) < math.radians(cfg.turn_done_deg):
+                self.state = "following"
+            else:
+                return Turn(self.axis)
+        if self.state == "following":
+            self._track_axis(pic)
+            quiet = self._quiet_from
+            if quiet is None or float(np.linalg.norm(xy - quiet)) >= cfg.leave_m:
+                side = self._side_opening(pic)
+                self._side_ticks = self._side_ticks + 1 if side is not None else 0
+                ahead = pic.free_along(self.axis)
+                blocked = (
+                    ahead < cfg.dead_end_free_m
+                    and nearest_opening(
+                        pic.openings_world, self.axis, math.radians(cfg.side_min_deg)
+                    )
+                    is None
+                )
+                self._end_ticks = self._end_ticks + 1 if blocked else 0
+                if self._side_ticks >= cfg.confirm_ticks:
+                    self.state = "centring"
+                    self._centring_from = xy.copy()
+                elif self._end_ticks >= cfg.dead_end_ticks:
+                    self._begin_survey(sense.stamp_ns)
+                    return Hold()
+            return Follow(self.axis)
+        if self.state == "centring":
+            self._track_axis(pic)
+            side = self._side_opening(pic)
+            moved = (
+                float(np.linalg.norm(xy - self._centring_from))
+                if self._centring_from is not None
+                else 0.0
+            )
+            abeam = side is not None and abs(wrap(side.heading_rad - self.axis)) >= math.radians(
+                cfg.abeam_deg
+            )
+            if (
+                abeam
+                or side is None
+                or moved >= cfg.centring_max_m
+                or pic.free_along(self.axis) < cfg.dead_end_free_m
+            ):
+                self._begin_survey(sense.stamp_ns)
+                return Hold()
+            return Follow(self.axis)
+        if self.state == "surveying":
+            assert self._survey_until is not None
+            if sense.stamp_ns < self._survey_until:
+                return Hold()
+            return self._classify(sense, xy)
+        if self.state == "holding":
+            return self._hold_goal
+        return Hold()
+
+    def _track_axis(self, pic: Picture) -> None:
+        o = nearest_opening(pic.openings_world, self.axis, math.radians(self.config.side_min_deg))
+        if o is not None:
+            self.axis = wrap(
+                self.axis + self.config.axis_tracking * wrap(o.heading_rad - self.axis)
+            )
+
+    def _side_opening(self, pic: Picture) -> Opening | None:
+        lo, hi = (
+            math.radians(self.config.side_min_deg),
+            math.radians(180.0 - self.config.side_min_deg),
+        )
+        best: Opening | None = None
+        for o in pic.openings_world:
+            d = abs(wrap(o.heading_rad - self.axis))
+            if lo <= d <= hi and (best is None or d > abs(wrap(best.heading_rad - self.axis))):
+                best = o
+        return best
+
+    def _begin_survey(self, stamp_ns: int) -> None:
+        self.state = "surveying"
+        self._survey_until = stamp_ns + round(self.config.survey_s * 1e9)
+
+    def merged_headings(self, openings: list[Opening]) -> list[float]:
+        """Opening centres, those closer than ``merge_deg`` joined (circular mean)."""
+        tol = math.radians(self.config.merge_deg)
+        groups: list[list[float]] = []
+        for h in sorted(o.heading_rad for o in openings):
+            if groups and abs(wrap(h - groups[-1][-1])) < tol:
+                groups[-1].append(h)
+            else:
+                groups.append([h])
+        if len(groups) > 1 and abs(wrap(groups[0][0] - groups[-1][-1])) < tol:
+            groups[0] = groups.pop() + groups[0]
+        return [
+            math.atan2(sum(math.sin(a) for a in g), sum(math.cos(a) for a in g)) for g in groups
+        ]
+
+    def _classify(self, sense: Sense, xy: FloatArray) -> Goal:
+        headings = self.merged_headings(sense.picture.openings_world)
+        back = wrap(self.axis + math.pi)
+        if not any(abs(wrap(h - back)) < math.radians(self.config.merge_deg) for h in headings):
+            headings.append(back)
+        others = [h for h in headings if abs(wrap(h - back)) >= math.radians(self.config.merge_deg)]
+        x = sense.x
+        if len(others) == 1 and self._leg is not None:
+            # a bend: follow it on, nothing to report
+            self.bends += 1
+            self.axis = others[0]
+            self.state = "turning"
+            self._side_ticks = self._end_ticks = 0
+            self._quiet_from = xy.copy()
+            return Turn(self.axis)
+        kind: Literal["junction", "dead_end"] = "junction" if len(others) >= 2 else "dead_end"
+        path = self.leg_path()
+        if len(path) == 0 or float(np.linalg.norm(path[-1] - xy)) > 1e-6:
+            path = np.vstack([path.reshape(-1, 2), xy[None, :]])
+        self.arrival = Arrival(
+            kind,
+            sense.stamp_ns,
+            np.array([float(x[0]), float(x[1]), float(x[2])]),
+            sense.covariance_xy_yaw.copy(),
+            headings,
+            back,
+            sense.points_body.copy(),
+            np.array([float(x[0]), float(x[1]), float(x[3])]),
+            path,
+        )
+        self.state = "idle"
+        return Hold()
+
+
+def goto(x: float, y: float, speed: float = 0.15, heading: float | None = None) -> GoTo:
+    return GoTo(x, y, speed, heading)

@@ -1,0 +1,176 @@
+"""Where the vehicle can go: free space around it from the horizontal sonar.
+
+The horizontal sonar turns once every few seconds, so no single beam says much. The
+:class:`LocalSonarMap` keeps the returns of the last turn, each placed in the world
+frame with the navigation filter's pose at its own stamp (the same motion correction
+the scan matcher uses), and answers questions in the vehicle's current frame.
+
+:func:`free_ranges` casts a *corridor* rather than a ray: the free range along a
+heading is how far the vehicle, widened by its clearance, could travel along it before
+a return comes within that half-width of its path. A lone dropped beam leaves a gap
+narrower than the corridor, so it never opens a passage that is not there, and an
+opening exists only where the vehicle fits.
+
+:func:`find_openings` turns the free-range profile into openings: contiguous sectors
+whose free range exceeds ``open_range_m``, each with its centre heading. A tunnel
+shows two (ahead and behind), a junction three or more, a dead end one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.messages import HorizontalSonarBeam
+
+FloatArray = NDArray[np.float64]
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap(angle: float) -> float:
+    return (angle + math.pi) % TWO_PI - math.pi
+
+
+@dataclass(frozen=True)
+class Opening:
+    """A sector of free space: centre heading and half-width (rad), its least and
+    greatest free range (m). Headings are in the frame the profile was cast in."""
+
+    heading_rad: float
+    half_width_rad: float
+    min_free_m: float
+    max_free_m: float
+
+
+class LocalSonarMap:
+    """The returns of the last ``window_s`` of horizontal sonar, in the world frame.
+
+    ``add_beam`` takes a beam and the estimated pose (x, y, yaw) at its stamp; beams
+    without an echo, or closer than ``min_range_m`` (the hull, the tether) are counted
+    and not stored. Stale returns age out by stamp, never by the wall clock.
+    """
+
+    def __init__(
+        self, window_s: float = 6.5, min_range_m: float = 0.4, min_intensity: float = 0.2
+    ) -> None:
+        self.window_ns = round(window_s * 1e9)
+        self.min_range_m = min_range_m
+        self.min_intensity = min_intensity
+        self.weak = 0
+        self._points: deque[tuple[int, float, float]] = deque()
+        self.beams = 0
+        self.no_echo = 0
+        self.latest_ns: int | None = None
+        self.max_range_m = 20.0
+
+    def add_beam(self, beam: HorizontalSonarBeam, pose: tuple[float, float, float]) -> None:
+        self.beams += 1
+        self.latest_ns = beam.stamp_ns
+        self.max_range_m = float(beam.max_range_m)
+        r = float(beam.range_m)
+        if not math.isfinite(r) or r < self.min_range_m or r >= beam.max_range_m:
+            self.no_echo += 1
+        elif not float(beam.intensity) >= self.min_intensity:
+            # the fringe of the tall beam grazing the floor or the roof ahead: an echo,
+            # but not of a wall across the vehicle's path
+            self.weak += 1
+        else:
+            a = pose[2] + float(beam.angle_rad)
+            self._points.append(
+                (beam.stamp_ns, pose[0] + r * math.cos(a), pose[1] + r * math.sin(a))
+            )
+        cutoff = beam.stamp_ns - self.window_ns
+        while self._points and self._points[0][0] < cutoff:
+            self._points.popleft()
+
+    def clear(self) -> None:
+        self._points.clear()
+
+    def __len__(self) -> int:
+        return len(self._points)
+
+    def points_world(self) -> FloatArray:
+        if not self._points:
+            return np.zeros((0, 2))
+        return np.array([(x, y) for _, x, y in self._points], dtype=np.float64)
+
+    def points_body(
+        self, pose: tuple[float, float, float], isolated_m: float | None = 1.0
+    ) -> FloatArray:
+        """The stored returns in the frame of ``pose`` (x forward, y left).
+
+        Returns with no other return within ``isolated_m`` are left out: a wall is
+        sampled every few tens of centimetres by consecutive beams, a spurious echo or
+        a fish stands alone (``None`` keeps everything).
+        """
+        pts = self.points_world()
+        if isolated_m is not None and len(pts) > 1:
+            d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(axis=-1)
+            np.fill_diagonal(d2, np.inf)
+            pts = pts[d2.min(axis=1) <= isolated_m**2]
+        if not len(pts):
+            return pts
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        d = pts - np.array([pose[0], pose[1]])
+        return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+
+
+def free_ranges(
+    points_body: FloatArray, headings_rad: FloatArray, half_width_m: float, max_range_m: float
+) -> FloatArray:
+    """Free corridor length along each heading (see the module docstring)."""
+    h = np.asarray(headings_rad, dtype=np.float64)
+    out = np.full(h.shape, float(max_range_m))
+    if not len(points_body):
+        return out
+    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
+    px, py = points_body[None, :, 0], points_body[None, :, 1]
+    along = c * px + s * py
+    across = -s * px + c * py
+    blocked = (along > 0.0) & (np.abs(across) < half_width_m)
+    # the vehicle reaches a blocking return once its widened hull touches it
+    reach = along - np.sqrt(np.maximum(half_width_m**2 - across**2, 0.0))
+    reach = np.where(blocked, np.maximum(reach, 0.0), np.inf)
+    result: FloatArray = np.minimum(out, reach.min(axis=1))
+    return result
+
+
+def find_openings(
+    headings_rad: FloatArray, free_m: FloatArray, open_range_m: float
+) -> list[Opening]:
+    """Sectors of ``free_m >= open_range_m`` on a full circle of evenly spaced headings."""
+    n = len(headings_rad)
+    is_open = free_m >= open_range_m
+    if not is_open.any():
+        return []
+    step = TWO_PI / n
+    if is_open.all():
+        return [Opening(0.0, math.pi, float(free_m.min()), float(free_m.max()))]
+    # start the sweep at a closed heading so no sector wraps
+    start = int(np.argmin(is_open))
+    order = (np.arange(n) + start) % n
+    out: list[Opening] = []
+    run: list[int] = []
+    for k in [*order.tolist(), int(order[0])]:
+        if is_open[k]:
+            run.append(k)
+        elif run:
+            first = float(headings_rad[run[0]])
+            width = (len(run) - 1) * step
+            centre = wrap(first + 0.5 * width)
+            vals = free_m[run]
+            out.append(
+                Opening(centre, 0.5 * width + 0.5 * step, float(vals.min()), float(vals.max()))
+            )
+            run = []
+    return out
+
+
+def profile_headings(step_deg: float = 3.0) -> FloatArray:
+    n = round(360.0 / step_deg)
+    return np.linspace(-math.pi, math.pi, n, endpoint=False)
