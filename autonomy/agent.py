@@ -84,7 +84,7 @@ class LoopClosureConfig:
     heading_tolerance_deg: float = 35.0
     max_rms_m: float = 0.25
     min_inliers: float = 0.6
-    descriptor_threshold: float = 6.0
+    descriptor_threshold: float = 1.0
     ratio: float = 0.85
 
 
@@ -142,6 +142,7 @@ class Agent:
             "landmarks": 0,
             "landmark_matches": 0,
             "landmark_matches_inconsistent": 0,
+            "landmark_matches_far": 0,
             "unexpected_places": 0,
         }
         self._last_xy: FloatArray | None = None
@@ -306,6 +307,9 @@ class Agent:
         node = self.map.nodes[lm]
         m2 = self._mahalanobis2_xy(node.xyz[:2], node.covariance_xy_yaw, 2.0)
         self.counts["landmark_matches"] += 1
+        if m2 > chi2.ppf(self.loop.gate_quantile, 2):
+            self.counts["landmark_matches_far"] += 1  # alike, but not where it could be
+            return
         # On a new tunnel a recognised landmark means the tunnel is not new: the map
         # has no way for that (tunnels meet at places), so it is logged and not used.
         self.counts["landmark_matches_inconsistent"] += 1
@@ -333,7 +337,7 @@ class Agent:
         m2 = self._mahalanobis2_xy(node.xyz[:2], node.covariance_xy_yaw, 2.0)
         self.counts["landmark_matches"] += 1
         if m2 > chi2.ppf(self.loop.gate_quantile, 2):
-            self.counts["landmark_matches_inconsistent"] += 1
+            self.counts["landmark_matches_far"] += 1
             return
         R = node.covariance_xy_yaw.copy()
         R[:2, :2] += 1.5**2 * np.eye(2)  # a slide image places the vehicle to about a metre along
@@ -483,6 +487,8 @@ class Agent:
             "place",
             f"new {arrival.kind} {nid} with {len(arrival.headings_rad)} opening(s)",
             node=nid,
+            headings_deg=[round(math.degrees(h)) for h in arrival.headings_rad],
+            arrived_from_deg=round(math.degrees(arrival.arrived_heading_rad)),
         )
         if arrival.kind == "junction":
             kept = self._recognise(nid, arrival)

@@ -26,10 +26,12 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from autonomy.control import Follow, Goal, GoTo, Hold, Picture, Turn, nearest_opening
-from perception.openings import Opening, wrap
+from perception.openings import Opening, widest_point, wrap
 
 FloatArray = NDArray[np.float64]
-PilotState = Literal["idle", "turning", "following", "centring", "surveying", "holding"]
+PilotState = Literal[
+    "idle", "turning", "following", "centring", "surveying", "recentring", "holding"
+]
 
 
 class PilotConfig(BaseModel):
@@ -39,9 +41,19 @@ class PilotConfig(BaseModel):
     dead_end_ticks: int = Field(10, ge=1)
     dead_end_free_m: float = Field(2.2, gt=0, description="free range ahead that ends a tunnel")
     side_min_deg: float = Field(40.0, gt=0, lt=90)
-    abeam_deg: float = Field(80.0, gt=0, lt=180)
+    track_deg: float = Field(25.0, gt=0, lt=90, description="openings the axis follows")
+    back_reach_m: float = Field(4.0, gt=0, description="path length that gives the way back")
+    abeam_deg: float = Field(90.0, gt=0, lt=180)
+    side_max_deg: float = Field(
+        115.0, gt=90, lt=180, description="openings further back belong to places behind"
+    )
+    axis_reach_m: float = Field(3.0, gt=0, description="travel whose direction is the axis")
+    recentre_radius_m: float = Field(3.5, gt=0)
+    recentre_clearance_m: float = Field(1.0, gt=0, description="least clearance at the middle")
+    recentre_min_m: float = Field(0.7, ge=0, description="re-centre when further than this")
+    recentre_timeout_s: float = Field(30.0, gt=0)
     centring_max_m: float = Field(6.0, gt=0)
-    leave_m: float = Field(5.0, gt=0, description="travel from a place before looking for the next")
+    leave_m: float = Field(8.0, gt=0, description="travel from a place before looking for the next")
     survey_s: float = Field(6.6, gt=0, description="one full turn of the horizontal sonar")
     merge_deg: float = Field(40.0, gt=0, description="openings closer than this are one")
     axis_tracking: float = Field(0.15, gt=0, le=1)
@@ -94,6 +106,10 @@ class Pilot:
         self._survey_until: int | None = None
         self._hold_goal: Goal = Hold()
         self._quiet_from: FloatArray | None = None  # no place is looked for near here
+        self._lost_ticks = 0
+        self._recentre_pending = False
+        self._recentre_to: FloatArray | None = None
+        self._recentre_until = 0
 
     # -- commands from the behaviours ------------------------------------------------
 
@@ -150,7 +166,7 @@ class Pilot:
             else:
                 return Turn(self.axis)
         if self.state == "following":
-            self._track_axis(pic)
+            self._track_axis(pic, xy)
             quiet = self._quiet_from
             if quiet is None or float(np.linalg.norm(xy - quiet)) >= cfg.leave_m:
                 side = self._side_opening(pic)
@@ -167,57 +183,110 @@ class Pilot:
                 if self._side_ticks >= cfg.confirm_ticks:
                     self.state = "centring"
                     self._centring_from = xy.copy()
+                    self._lost_ticks = 0
                 elif self._end_ticks >= cfg.dead_end_ticks:
                     self._begin_survey(sense.stamp_ns)
                     return Hold()
             return Follow(self.axis)
         if self.state == "centring":
-            self._track_axis(pic)
+            # the axis is held: the openings of the place ahead would pull it round
             side = self._side_opening(pic)
+            self._lost_ticks = 0 if side is not None else self._lost_ticks + 1
+            if self._lost_ticks >= cfg.confirm_ticks:
+                self.state = "following"  # it was not a place after all
+                self._side_ticks = 0
+                return Follow(self.axis)
             moved = (
                 float(np.linalg.norm(xy - self._centring_from))
                 if self._centring_from is not None
                 else 0.0
             )
-            abeam = side is not None and abs(wrap(side.heading_rad - self.axis)) >= math.radians(
-                cfg.abeam_deg
+            # abeam: the side opening's sector spans the perpendicular
+            abeam = side is not None and (
+                abs(wrap(side.heading_rad - self.axis)) - side.half_width_rad
+                <= math.radians(cfg.abeam_deg)
+                <= abs(wrap(side.heading_rad - self.axis)) + side.half_width_rad
             )
             if (
                 abeam
-                or side is None
                 or moved >= cfg.centring_max_m
                 or pic.free_along(self.axis) < cfg.dead_end_free_m
             ):
                 self._begin_survey(sense.stamp_ns)
+                self._recentre_pending = True
                 return Hold()
             return Follow(self.axis)
         if self.state == "surveying":
             assert self._survey_until is not None
             if sense.stamp_ns < self._survey_until:
                 return Hold()
+            if self._recentre_pending:
+                # Go to the middle of the place (the point farthest from every wall
+                # near here) and survey again: its openings are then seen the same
+                # way whichever way the vehicle came in, and so is its position.
+                self._recentre_pending = False
+                mid = widest_point(sense.points_body, cfg.recentre_radius_m)
+                if (
+                    mid is not None
+                    and cfg.recentre_min_m < math.hypot(mid[0], mid[1]) <= cfg.recentre_radius_m
+                    and mid[2] >= self.config.recentre_clearance_m
+                ):
+                    c, s_ = math.cos(yaw), math.sin(yaw)
+                    self._recentre_to = np.array(
+                        [xy[0] + c * mid[0] - s_ * mid[1], xy[1] + s_ * mid[0] + c * mid[1]]
+                    )
+                    self._recentre_until = sense.stamp_ns + round(cfg.recentre_timeout_s * 1e9)
+                    self.state = "recentring"
+                    return GoTo(float(self._recentre_to[0]), float(self._recentre_to[1]), 0.2, yaw)
             return self._classify(sense, xy)
+        if self.state == "recentring":
+            assert self._recentre_to is not None
+            near = float(np.linalg.norm(xy - self._recentre_to)) < 0.3
+            if near or sense.stamp_ns >= self._recentre_until:
+                self._begin_survey(sense.stamp_ns)
+                return Hold()
+            return GoTo(float(self._recentre_to[0]), float(self._recentre_to[1]), 0.2, yaw)
         if self.state == "holding":
             return self._hold_goal
         return Hold()
 
-    def _track_axis(self, pic: Picture) -> None:
-        o = nearest_opening(pic.openings_world, self.axis, math.radians(self.config.side_min_deg))
+    def _track_axis(self, pic: Picture, xy: FloatArray) -> None:
+        """The tunnel's axis: the direction the vehicle has been going over the last
+        ``axis_reach_m`` (the steering keeps it in the freest corridor near the axis,
+        so the track follows the tunnel), nudged toward the opening straight ahead.
+        Openings further round are not followed: a place ahead would pull the axis."""
+        cfg = self.config
+        path = self.leg_path()
+        if self._leg is not None and len(path) >= 2:
+            d = np.linalg.norm(path - xy, axis=1)
+            far = np.flatnonzero(d >= cfg.axis_reach_m)
+            if len(far):
+                v = xy - path[far[-1]]
+                self.axis = math.atan2(float(v[1]), float(v[0]))
+        o = nearest_opening(pic.openings_world, self.axis, math.radians(cfg.track_deg))
         if o is not None:
-            self.axis = wrap(
-                self.axis + self.config.axis_tracking * wrap(o.heading_rad - self.axis)
-            )
+            self.axis = wrap(self.axis + cfg.axis_tracking * wrap(o.heading_rad - self.axis))
 
     def _side_opening(self, pic: Picture) -> Opening | None:
-        lo, hi = (
-            math.radians(self.config.side_min_deg),
-            math.radians(180.0 - self.config.side_min_deg),
-        )
+        lo, hi = math.radians(self.config.side_min_deg), math.radians(self.config.side_max_deg)
         best: Opening | None = None
         for o in pic.openings_world:
             d = abs(wrap(o.heading_rad - self.axis))
             if lo <= d <= hi and (best is None or d > abs(wrap(best.heading_rad - self.axis))):
                 best = o
         return best
+
+    def _way_back(self, xy: FloatArray) -> float:
+        """Heading back along the path just followed (the axis reversed when the path is
+        too short to say)."""
+        path = self.leg_path()
+        if len(path) >= 2:
+            d = np.linalg.norm(path - xy, axis=1)
+            far = np.flatnonzero(d >= self.config.back_reach_m)
+            if len(far):
+                v = path[far[-1]] - xy
+                return math.atan2(float(v[1]), float(v[0]))
+        return wrap(self.axis + math.pi)
 
     def _begin_survey(self, stamp_ns: int) -> None:
         self.state = "surveying"
@@ -240,8 +309,12 @@ class Pilot:
 
     def _classify(self, sense: Sense, xy: FloatArray) -> Goal:
         headings = self.merged_headings(sense.picture.openings_world)
-        back = wrap(self.axis + math.pi)
-        if not any(abs(wrap(h - back)) < math.radians(self.config.merge_deg) for h in headings):
+        back = self._way_back(xy)
+        near = [h for h in headings if abs(wrap(h - back)) < math.radians(60.0)]
+        if near:
+            # the opening the vehicle came through: seen, so its own heading is the better one
+            back = min(near, key=lambda h: abs(wrap(h - back)))
+        elif self._leg is not None:
             headings.append(back)
         others = [h for h in headings if abs(wrap(h - back)) >= math.radians(self.config.merge_deg)]
         x = sense.x

@@ -221,7 +221,17 @@ def run_mission(
             for ev in agent.events[seen_events:]:
                 if ev.kind == "place":
                     node = int(ev.data["node"])
-                    truth_of[node] = nearest_true_place(world.graph, truth.at(ev.stamp_ns))
+                    true_xyz = truth.at(ev.stamp_ns)
+                    truth_of[node] = nearest_true_place(world.graph, true_xyz)
+                    ev.data["true_node"] = truth_of[node]
+                    ev.data["true_node_distance_m"] = round(
+                        float(
+                            np.linalg.norm(
+                                world.graph.nodes[truth_of[node]].position_world - true_xyz
+                            )
+                        ),
+                        2,
+                    )
                 elif ev.kind == "loop_closure":
                     ok = truth_of.get(int(ev.data["kept"])) == truth_of.get(int(ev.data["merged"]))
                     closures_true += ok

@@ -199,6 +199,44 @@ def build_parser() -> argparse.ArgumentParser:
     )
     nav_eval.set_defaults(func=_cmd_eval_navigation)
 
+    run = sub.add_parser(
+        "run",
+        help="run a mission in-process against the simulator (the default mission if no file)",
+        description=(
+            "Run MISSION.yaml (default: the built-in explore-and-return mission in a small "
+            "flooded mine): undock, explore with the behaviour tree, recognise places, "
+            "return along the topological map and dock. Writes DIR/log.mcap (open it in "
+            "Foxglove), DIR/summary.json and DIR/map.png."
+        ),
+    )
+    run.add_argument("mission", type=Path, nargs="?", help="mission file (YAML)")
+    run.add_argument("--out", type=Path, default=Path("run-out"), help="output directory")
+    run.add_argument(
+        "--seed", type=int, help="override the mission's seed (the run's noise and the world's)"
+    )
+    run.set_defaults(func=_cmd_run)
+
+    campaign = sub.add_parser(
+        "campaign",
+        help="one mission per seed (each a new procedural world), with the figures over all",
+    )
+    campaign.add_argument("mission", type=Path, nargs="?", help="mission file (YAML)")
+    campaign.add_argument("--seeds", default="100-119", help="e.g. 100-119 or 1,4,7-9")
+    campaign.add_argument("--out", type=Path, required=True, help="output directory")
+    campaign.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+    campaign.set_defaults(func=_cmd_campaign)
+
+    tree = sub.add_parser("tree", help="print a mission's behaviour tree (and render it)")
+    tree.add_argument("mission", type=Path, nargs="?", help="mission file (YAML)")
+    tree.add_argument("--out", type=Path, help="also write tree.dot and tree.png here")
+    tree.set_defaults(func=_cmd_tree)
+
+    mission = sub.add_parser("mission", help="mission files")
+    mission_sub = mission.add_subparsers(dest="mission_cmd", metavar="ACTION", required=True)
+    check = mission_sub.add_parser("check", help="validate a mission file without running it")
+    check.add_argument("file", type=Path)
+    check.set_defaults(func=_cmd_mission_check)
+
     lib = sub.add_parser("library", help="descriptor library files")
     lib_sub = lib.add_subparsers(dest="library", metavar="ACTION", required=True)
     info = lib_sub.add_parser("info", help="summarise a descriptor library (.npz)")
@@ -383,6 +421,59 @@ def _cmd_eval_navigation(args: argparse.Namespace, progress: Progress) -> int:
     result = write_evaluation(args.run, args.out, thruster_model=not args.no_thruster_model)
     for name in ("filter", "dead_reckoning"):
         print(f"{name:<15} {summary(result[name])}")
+    return 0
+
+
+def _mission(path: Path | None) -> Any:
+    from autonomy.mission import default_mission_path, load_mission
+
+    return load_mission(path if path is not None else default_mission_path())
+
+
+def _cmd_run(args: argparse.Namespace, progress: Progress) -> int:
+    from autonomy.run import run_mission
+
+    loaded = _mission(args.mission)
+    if args.seed is not None:
+        loaded = loaded.with_seed(args.seed, world=True)
+    summary = run_mission(loaded, args.out, progress=progress)
+    print(
+        f"{args.out}: {summary.outcome} in {summary.world} (seed {summary.seed}): "
+        f"{summary.final_distance_to_tether_m:.2f} m from the tether; explored "
+        f"{summary.explored_length_m:.0f} of {summary.ground_truth_length_m:.0f} m; loop closures "
+        f"{summary.loop_closures_true} true, {summary.loop_closures_false} false; map "
+        f"{'matches' if summary.map_matches_ground_truth else 'does not match'} the truth; "
+        f"{summary.sim_time_s:.0f} s of sim time, {summary.realtime_factor:.0f}x real time"
+    )
+    return 0 if summary.docked else 1
+
+
+def _cmd_campaign(args: argparse.Namespace, progress: Progress) -> int:
+    from autonomy.campaign import format_table, parse_seeds, run_campaign
+
+    loaded = _mission(args.mission)
+    seeds = parse_seeds(args.seeds)
+    body = run_campaign(loaded, seeds, args.out, jobs=args.jobs, progress=progress)
+    print(format_table(body))
+    print(f"{args.out / 'campaign.json'}")
+    return 0
+
+
+def _cmd_tree(args: argparse.Namespace, progress: Progress) -> int:
+    from autonomy.tree_view import render_tree, tree_text
+
+    loaded = _mission(args.mission)
+    print(tree_text(loaded.mission))
+    if args.out is not None:
+        for path in render_tree(loaded.mission, args.out):
+            print(path)
+    return 0
+
+
+def _cmd_mission_check(args: argparse.Namespace, progress: Progress) -> int:
+    from autonomy.mission import check_mission
+
+    print(check_mission(args.file))
     return 0
 
 

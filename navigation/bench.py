@@ -5,8 +5,9 @@ Figures, measured in one run:
 
 * ``ekf_predict_us``, ``ekf_update_depth_us``, ``ekf_update_relative_pose_us`` - median
   wall time of one filter step (targets: updates at most 50 us);
-* ``scan_registration_ms`` - median wall time of one registration of consecutive
-  horizontal-sonar turns from a simulated run (target at most 100 ms);
+* ``scan_registration_ms`` - median wall time of one registration of a
+  horizontal-sonar turn against the local map of the turns before it, as the pipeline
+  makes it, from a simulated run (target at most 100 ms);
 * ``campaign`` - for each seeded run (default: three mines and two caves, 500 m each,
   default sensor noise, the thruster model on) the figures of
   :func:`navigation.evaluation.trajectory_metrics` for the filter and for dead
@@ -29,7 +30,7 @@ import numpy as np
 from hil.messages import DepthSample, GroundTruth, HorizontalSonarBeam, ImuSample
 from minefish.progress import NULL_PROGRESS, ProgressSink
 from navigation.ekf import FilterConfig, NavigationFilter
-from navigation.scan_matching import ScanAssembler, register
+from navigation.scan_matching import LocalMap, ScanAssembler, register_to_map, relative_pose
 
 TARGETS = {
     "drift_percent_of_distance": 2.0,
@@ -79,10 +80,12 @@ def ekf_step_costs(n: int = 2000) -> dict[str, float]:
 
 
 def registration_cost(log: Path, pairs: int = 40) -> float:
-    """Median ms of registering consecutive turns of a recorded run (placed by ground
-    truth, so only the registration is timed)."""
+    """Median ms of registering each turn of a recorded run against the local map of
+    the turns before it (as many as the pipeline uses; placed by ground truth, so only
+    the registration is timed)."""
     from hil.log.mcap_log import read_messages
     from hil.pose_history import euler_from_q_wxyz
+    from navigation.pipeline import LOCAL_MAP_TURNS
 
     assembler = ScanAssembler()
     scans = []
@@ -97,9 +100,14 @@ def registration_cost(log: Path, pairs: int = 40) -> float:
         if len(scans) > pairs:
             break
     times = []
-    for a, b in zip(scans[1:], scans[:-1], strict=True):
+    for k in range(1, len(scans)):
+        window = scans[max(0, k - LOCAL_MAP_TURNS) : k]
+        anchor = window[-1].pose_reference_world
+        placements = [relative_pose(anchor, s.pose_reference_world) for s in window]
+        placements[-1] = np.zeros(3)
         t0 = time.perf_counter()
-        register(a, b)
+        local_map = LocalMap.build(window, placements)
+        register_to_map(scans[k], local_map, relative_pose(anchor, scans[k].pose_reference_world))
         times.append(time.perf_counter() - t0)
     return float(np.median(times) * 1e3) if times else float("nan")
 

@@ -8,9 +8,10 @@ commands, horizontal-sonar beams) through :class:`~navigation.ekf.NavigationFilt
   MSISpIC uses for motion correction) and collected by a
   :class:`~navigation.scan_matching.ScanAssembler`;
 * each finished turn is cloned into the filter at its reference time (the middle beam,
-  seconds in the past by then, through the filter's history) and registered against the
-  previous turn; the relative pose and its covariance update the filter between the two
-  clones, which are then dropped as they age.
+  seconds in the past by then, through the filter's history) and registered against a
+  local map of the last turns placed with their clones' estimates (see
+  :meth:`Navigator._register`); the relative pose to the latest of them and its
+  covariance update the filter between those two clones, which are dropped as they age.
 
 With ``scan_matching=False`` the same filter runs on IMU, depth and tilt alone: the dead
 reckoning the scan matching is measured against. Ground truth is never read here;
@@ -56,7 +57,12 @@ SENSOR_TOPICS = (
     HorizontalSonarBeam.topic,
 )
 RECORD_EVERY_NS = 100_000_000  # the estimate is recorded at 10 Hz
-LOCAL_MAP_TURNS = 3  # turns a new one is registered against (see Navigator._register)
+# Turns a new one is registered against (see Navigator._register). Measured over 8
+# simulated caves and 5 mines (500 m each, default noise): 1 (pairwise) gave a mean drift
+# of 2.6 % in caves and 0.56 % in mines, 2 gave 2.3 % and 0.62 % (cave NEES in bounds
+# 69 % -> 76 %), 3 was worse than 2 in both (placements of older turns are less certain,
+# and the mines' degenerate tunnels place them along the axis by dead reckoning only).
+LOCAL_MAP_TURNS = 1
 
 
 @dataclass(frozen=True)

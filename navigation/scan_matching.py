@@ -14,7 +14,8 @@ MSISpIC-style navigation needs from it, in two steps:
    reports the relative pose with a covariance, a fitness, and whether the geometry
    left a direction unobservable (a straight, featureless tunnel: the along-axis
    translation). :class:`ScanMatcher` chains scans, registering each new one against
-   the previous usable one and counting the outcomes.
+   the previous usable one, or against a :class:`LocalMap` of several earlier scans
+   placed in the frame of one of them (:func:`register_to_map`), counting the outcomes.
 
 Frames and conventions (world z up, body FLU, as in :mod:`hil.messages`):
 
@@ -36,9 +37,8 @@ Frames and conventions (world z up, body FLU, as in :mod:`hil.messages`):
 
 The sonar is taken to scan in the body's horizontal plane: roll and pitch are
 ignored when placing returns (fine for the few degrees a trimmed vehicle has).
-Not here yet: registering against a small local map of several scans (the point
-API :func:`register_points` takes any target), a Censi-style covariance, detecting
-an unobservable *yaw* (a round chamber), and compensating roll and pitch.
+Not here yet: a Censi-style covariance, detecting an unobservable *yaw* (a round
+chamber), and compensating roll and pitch.
 """
 
 from __future__ import annotations
@@ -452,13 +452,6 @@ class IcpConfig(BaseModel):
         0.02, ge=0, description="its square is added to each translation variance"
     )
     min_sigma_yaw_rad: float = Field(0.003, ge=0, description="its square is added to the yaw's")
-    residual_correlation_beams: int = Field(
-        0,
-        ge=0,
-        le=100,
-        description="half-width (in source returns) over which residuals are taken to be "
-        "correlated along the wall for the covariance; 0: independent (sigma^2 H^-1)",
-    )
 
     @field_validator("max_correspondence_m")
     @classmethod
@@ -775,11 +768,7 @@ def _register_points(
     sigma2 = max(sigma2, cfg.min_residual_sigma_m**2)
     weak, observed, eigvals = _weak_direction(h, cfg.degeneracy_ratio)
     h_inv = _observed_inverse(h, weak)
-    if cfg.residual_correlation_beams > 0:
-        meat = _residual_meat(final, cfg.residual_correlation_beams) * final.count / dof
-        cov = h_inv @ _floor_meat(meat, h, cfg.min_residual_sigma_m**2) @ h_inv
-    else:
-        cov = sigma2 * h_inv
+    cov = sigma2 * h_inv
     if weak is not None:
         # Every bit of information along the weak direction (including its coupling
         # with yaw) is gone from h_inv; put back only the configured, large variance.
@@ -819,43 +808,6 @@ def _observed_inverse(h: FloatArray, weak: FloatArray | None) -> FloatArray:
     p = np.eye(3) - np.outer(u3, u3)
     scale = max(float(np.trace(h)), 1e-12)
     out: FloatArray = p @ np.linalg.inv(p @ (h + tiny) @ p + scale * np.outer(u3, u3)) @ p
-    return out
-
-
-def _residual_meat(pairs: _Pairs, bandwidth: int) -> FloatArray:
-    """The middle of the sandwich covariance ``H^-1 M H^-1`` of the robust fit.
-
-    ``M = sum_ij k(i, j) g_i g_j^T`` with ``g_i = w_i r_i J_i`` the score of pair i: its
-    Gauss-Newton gradient term. With independent residuals only ``i = j`` counts and
-    ``M`` is about ``sigma^2 H``, the textbook covariance. A 25-degree-tall beam slicing
-    a rough 3-D wall does not give independent residuals, though: neighbouring beams
-    hit the same bulge, so their residuals share a sign over a stretch of wall and the
-    textbook formula counts one error many times as if it averaged out. The Bartlett
-    kernel ``k = 1 - d / (bandwidth + 1)`` over ``d`` = the distance in source returns
-    (round the turn, which is closed) takes that correlation from the residuals
-    themselves (the Newey-West estimator; the kernel keeps ``M`` positive
-    semi-definite). Walls that are vertical and smooth give uncorrelated residuals
-    and about the textbook value.
-    """
-    g = pairs.jac * (pairs.weight * pairs.res)[:, None]
-    idx = pairs.source_index
-    d = np.abs(idx[:, None] - idx[None, :])
-    d = np.minimum(d, pairs.n_source - d)
-    k = np.clip(1.0 - d / (bandwidth + 1.0), 0.0, None)
-    out: FloatArray = g.T @ k @ g
-    return out
-
-
-def _floor_meat(meat: FloatArray, h: FloatArray, floor_sigma2: float) -> FloatArray:
-    """``meat`` raised (in the Loewner order) to at least ``floor_sigma2 * h``: the
-    sandwich never claims residuals smaller than :attr:`IcpConfig.min_residual_sigma_m`."""
-    tiny = 1e-12 * max(float(np.trace(h)), 1e-12) * np.eye(3)
-    chol = np.linalg.cholesky(h + tiny)
-    inv_chol = np.linalg.inv(chol)
-    n = inv_chol @ meat @ inv_chol.T
-    vals, vecs = np.linalg.eigh(0.5 * (n + n.T))
-    n = (vecs * np.maximum(vals, floor_sigma2)) @ vecs.T
-    out: FloatArray = chol @ n @ chol.T
     return out
 
 

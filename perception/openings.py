@@ -174,3 +174,36 @@ def find_openings(
 def profile_headings(step_deg: float = 3.0) -> FloatArray:
     n = round(360.0 / step_deg)
     return np.linspace(-math.pi, math.pi, n, endpoint=False)
+
+
+def widest_point(
+    points_body: FloatArray,
+    radius_m: float = 4.5,
+    step_m: float = 0.25,
+    prefer_near: float = 0.1,
+    path_clearance_m: float = 0.8,
+) -> tuple[float, float, float] | None:
+    """The point within ``radius_m`` of the vehicle farthest from every wall return
+    (``x``, ``y`` in the body frame, and that clearance): the middle of a junction or a
+    corner, whichever way it was approached. Nearer points win small differences
+    (``prefer_near`` metres of clearance per metre of distance). None without returns."""
+    if len(points_body) < 3:
+        return None
+    g = np.arange(-radius_m, radius_m + 1e-9, step_m)
+    gx, gy = np.meshgrid(g, g)
+    cand = np.column_stack([gx.ravel(), gy.ravel()])
+    cand = cand[np.hypot(cand[:, 0], cand[:, 1]) <= radius_m]
+    d2 = ((cand[:, None, :] - points_body[None, :, :]) ** 2).sum(axis=-1)
+    clearance = np.sqrt(d2.min(axis=1))
+    # only points the vehicle can reach in a straight line with ``path_clearance_m``
+    # to spare (a wall the sonar did not see well must not be driven through)
+    seg_len2 = np.maximum((cand**2).sum(axis=1), 1e-12)
+    t = np.clip((points_body @ cand.T).T / seg_len2[:, None], 0.0, 1.0)
+    closest = t[:, :, None] * cand[:, None, :]
+    path_d2 = ((closest - points_body[None, :, :]) ** 2).sum(axis=-1).min(axis=1)
+    score = clearance - prefer_near * np.hypot(cand[:, 0], cand[:, 1])
+    score[path_d2 < path_clearance_m**2] = -np.inf
+    if not np.isfinite(score).any():
+        return None
+    k = int(np.argmax(score))
+    return float(cand[k, 0]), float(cand[k, 1]), float(clearance[k])

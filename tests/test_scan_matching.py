@@ -21,8 +21,10 @@ from hil.messages import GroundTruth, HorizontalSonarBeam, ThrusterCommand
 from hil.pose_history import PoseHistory
 from hil.simulator import Simulator, SimulatorConfig
 from hil.vehicle import VehicleConfig, VehicleState
+from minefish.errors import InvalidInputError
 from navigation.scan_matching import (
     IcpConfig,
+    LocalMap,
     NoRegistration,
     Registration,
     Scan,
@@ -32,6 +34,7 @@ from navigation.scan_matching import (
     compose,
     register,
     register_points,
+    register_to_map,
     relative_pose,
     scans_from_beams,
     transform_points,
@@ -350,6 +353,81 @@ def test_the_relative_pose_points_from_target_to_source() -> None:
     assert np.median(wall_distance(walls, transform_points(target_pose, moved))) < 1e-3
     back = registered(register(target, source, relative_pose(source_pose, target_pose)))
     assert np.allclose(compose(result.pose, back.pose), np.zeros(3), atol=2e-3)
+
+
+def test_a_local_map_of_several_turns_gives_the_pose_in_its_anchor_frame() -> None:
+    """Three earlier turns placed (exactly) in the frame of the last of them: the new
+    turn's pose comes back in that frame, with the anchor as the target."""
+    walls = room()
+    poses = [np.array([-2.0, 0.0, 0.0]), np.array([-1.4, 0.2, 0.05]), np.array([-0.8, 0.3, 0.1])]
+    scans = [scan_at(walls, p, seed=k, **NOISY) for k, p in enumerate(poses)]
+    anchor = poses[-1]
+    placements = [relative_pose(anchor, p) for p in poses]
+    placements[-1] = np.zeros(3)
+    local_map = LocalMap.build(scans, placements)
+    truth_pose = np.array([-0.2, 0.5, 0.2])
+    source = scan_at(walls, truth_pose, seed=9, **NOISY)
+    truth = relative_pose(anchor, truth_pose)
+    result = registered(register_to_map(source, local_map, truth + np.array([0.2, -0.15, 0.03])))
+    assert result.target_reference_ns == scans[-1].reference_ns
+    assert result.source_reference_ns == source.reference_ns
+    e = pose_error(result.pose, truth)
+    assert np.all(np.abs(e) < 3.0 * result.sigmas)
+    assert np.abs(e[:2]).max() < 0.03
+    assert result.map_sensitivity is not None
+    assert result.map_sensitivity.shape == (3, 3, 3)
+    # Every scan of the map holds part of the fit, and together they hold all of it:
+    # moving the whole map rigidly (about the anchor) moves the result with it.
+    shares = result.map_sensitivity
+    assert all(np.abs(shares[j]).max() > 0.05 for j in range(3))
+
+
+def test_the_map_sensitivity_predicts_how_a_misplaced_turn_moves_the_result() -> None:
+    walls = room()
+    older, anchor_pose = np.array([-1.5, 0.2, 0.0]), np.array([-0.9, 0.3, 0.08])
+    scans = [scan_at(walls, older, seed=3), scan_at(walls, anchor_pose, seed=4)]
+    source_pose = np.array([-0.3, 0.4, 0.15])
+    source = scan_at(walls, source_pose, seed=5)
+    truth = relative_pose(anchor_pose, source_pose)
+    placement = relative_pose(anchor_pose, older)
+    config = IcpConfig(convergence_translation_m=1e-7, convergence_rotation_rad=1e-8)
+
+    def solve(offset: FloatArray) -> Registration:
+        local_map = LocalMap.build(scans, [placement + offset, np.zeros(3)])
+        return registered(register_to_map(source, local_map, truth, config))
+
+    base = solve(np.zeros(3))
+    assert base.map_sensitivity is not None
+    for delta in (np.array([0.01, 0.0, 0.0]), np.array([0.0, 0.01, 0.0]), np.array([0, 0, 2e-3])):
+        moved = solve(delta).pose - base.pose
+        predicted = base.map_sensitivity[0] @ delta
+        assert np.allclose(moved, predicted, atol=0.25 * np.abs(predicted).max() + 2e-4)
+
+
+def test_a_one_scan_map_is_the_pairwise_registration() -> None:
+    walls = room()
+    target = scan_at(walls, np.array([-1.0, 0.0, 0.0]), seed=1, **NOISY)
+    source = scan_at(walls, np.array([-0.4, 0.2, 0.1]), seed=2, **NOISY)
+    guess = relative_pose(target.pose_reference_world, source.pose_reference_world)
+    pairwise = registered(register(source, target, guess))
+    mapped = registered(register_to_map(source, LocalMap.build([target], [np.zeros(3)]), guess))
+    assert np.allclose(pairwise.pose, mapped.pose)
+    assert np.allclose(pairwise.covariance, mapped.covariance)
+    assert mapped.map_sensitivity is not None
+    # With one scan the sensitivity is the Jacobian of composing onto the moved scan.
+    x, y = mapped.pose[:2]
+    assert np.allclose(mapped.map_sensitivity[0], [[1, 0, -y], [0, 1, x], [0, 0, 1]], atol=1e-6)
+
+
+def test_local_maps_are_validated() -> None:
+    walls = room()
+    a = scan_at(walls, np.array([-1.0, 0.0, 0.0]))
+    with pytest.raises(InvalidInputError):
+        LocalMap.build([a], [[0.1, 0.0, 0.0]])  # the anchor must be the frame
+    with pytest.raises(InvalidInputError):
+        LocalMap.build([a, a], [[0.0, 0.0, 0.0]])
+    with pytest.raises(InvalidInputError):
+        LocalMap.build([], np.zeros((0, 3)))
 
 
 def test_a_straight_featureless_tunnel_is_flagged_degenerate() -> None:

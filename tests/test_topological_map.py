@@ -1,0 +1,195 @@
+"""The topological map, and loop recognition on scripted sequences of places.
+
+The agent is given arrivals directly (no simulator): a loop that comes back to a
+junction must close; a repetitive tunnel with two junctions alike must not; nor a
+junction that looks the same but where the odometry says it cannot be.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autonomy.agent import Agent, Traversal
+from autonomy.mission import load_mission
+from autonomy.pilot import Arrival
+from hil.messages import ImuSample
+from navigation.topological_map import LoopClosure, TopologicalMap
+
+MISSIONS = Path(__file__).resolve().parents[1] / "missions"
+EYE3 = np.eye(3)
+
+
+def test_routes_frontier_and_branches() -> None:
+    m = TopologicalMap()
+    t = m.add_place("tether", np.zeros(3), EYE3, 0, [0.0])
+    a = m.add_place("junction", np.array([10.0, 0, 0]), EYE3, 1, [math.pi, math.pi / 2, 0.0])
+    b = m.add_place("dead_end", np.array([10.0, 15, 0]), EYE3, 2, [-math.pi / 2])
+    m.connect(t, 0, a, 0, np.array([[0.0, 0], [10, 0]]))
+    m.connect(a, 1, b, 0, np.array([[10.0, 0], [10, 15]]))
+    assert m.frontier() == [(a, 2)]
+    assert m.route_length(b, t) == pytest.approx(25.0)
+    route = m.route(b, t)
+    assert route is not None
+    assert [step[0] for step in route] == [b, a]
+    assert m.nodes[a].branch_towards(math.radians(80)) == 1
+    assert m.nodes[a].branch_towards(math.radians(-90)) is None
+    assert m.ensure_branch(a, math.radians(-90)) == 3
+    assert m.explored_length_m() == pytest.approx(25.0)
+
+
+def test_a_merge_moves_the_edges_onto_the_kept_place() -> None:
+    m = TopologicalMap()
+    a = m.add_place("junction", np.zeros(3), EYE3, 0, [0.0, math.pi / 2, math.pi])
+    c = m.add_place("junction", np.array([0.5, 0.2, 0]), EYE3, 5, [0.05, -math.pi / 2, math.pi])
+    e = m.connect(a, 0, c, 2, np.array([[0.0, 0], [20, 0], [20, 20], [0, 0.2]]))
+    closure = LoopClosure(5, a, c, 1.0, 0.05, 0.9, (0.5, 0.2, 0.0), 1, {})
+    m.merge(a, c, closure)
+    assert c not in m.nodes
+    edge = m.edges[e]
+    assert (edge.a, edge.b) == (a, a)  # a loop from the junction back to itself
+    assert m.nodes[a].branches[2].status == "explored"
+    assert len(m.nodes[a].branches) == 4  # the new -90 degree opening was added
+    assert m.loop_closures == [closure]
+
+
+# -- loop recognition through the agent ------------------------------------------------
+
+
+def cross_walls(cx: float, cy: float, half: float = 2.0, reach: float = 14.0) -> np.ndarray:
+    """Walls of a cross junction centred at (cx, cy): four tunnels 4 m wide."""
+    pts = []
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            t = np.linspace(half, reach, 40)
+            pts.append(np.column_stack([cx + sx * t, cy + sy * np.full_like(t, half)]))
+            pts.append(np.column_stack([cx + sx * np.full_like(t, half), cy + sy * t]))
+    # a little asymmetry (a niche) so the registration has something to hold on to
+    pts.append(np.column_stack([cx + np.linspace(4, 6, 10), cy + 2.6 + np.zeros(10)]))
+    return np.vstack(pts)
+
+
+def body(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    d = points - pose[:2]
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+
+
+def make_agent() -> Agent:
+    loaded = load_mission(MISSIONS / "short_loop.yaml")
+    agent = Agent(loaded, loaded.simulator, (0.0, 0.0, -30.0, 0.0))
+    for k in range(20):
+        agent.handle(ImuSample(k * 10_000_000, np.array([0.0, 0.0, 9.81]), np.zeros(3)))
+    return agent
+
+
+CROSS = [0.0, math.pi / 2, math.pi, -math.pi / 2]
+
+
+def arrival(
+    world_walls: np.ndarray, pose: np.ndarray, headings: list[float], back: float
+) -> Arrival:
+    return Arrival(
+        "junction",
+        1_000_000_000,
+        np.array([pose[0], pose[1], -30.0]),
+        np.diag([0.5, 0.5, 0.01]),
+        headings,
+        back,
+        body(world_walls, pose),
+        pose,
+        np.array([[pose[0] - 10.0, pose[1]], [pose[0], pose[1]]]),
+    )
+
+
+def test_a_loop_back_to_a_junction_closes() -> None:
+    agent = make_agent()
+    walls = cross_walls(0.0, 0.0)
+    j = agent.map.add_place(
+        "junction",
+        np.array([0.0, 0, -30]),
+        np.diag([0.2, 0.2, 0.01]),
+        0,
+        CROSS,
+        scan_points=body(walls, np.zeros(3)),
+        scan_pose=np.zeros(3),
+    )
+    agent.traversal = Traversal(j, 1, None, None)
+    # back after a loop, 0.4 m off and turned 20 degrees, in through the east branch
+    pose = np.array([0.4, -0.3, math.radians(200)])
+    kept = agent._new_place(arrival(walls, pose, CROSS, 0.0), agent.traversal)
+    assert kept == j
+    assert agent.counts["loop_closures"] == 1
+    assert len(agent.map.places()) == 1
+    (edge,) = agent.map.edges.values()
+    assert (edge.a, edge.b) == (j, j)
+    closure = agent.map.loop_closures[0]
+    assert closure.registration_rms_m < 0.1
+    assert math.hypot(*closure.correction_xy_yaw[:2]) < 0.6
+
+
+def test_a_repetitive_tunnel_with_two_junctions_alike_does_not_close() -> None:
+    agent = make_agent()
+    loose = np.diag([30.0, 30.0, 0.05])  # both within the odometry gate
+    walls_a, walls_b = cross_walls(0.0, 0.0), cross_walls(8.0, 0.0)
+    both = np.vstack([walls_a, walls_b])
+    for x in (0.0, 8.0):
+        pose = np.array([x, 0.0, 0.0])
+        agent.map.add_place(
+            "junction",
+            np.array([x, 0, -30]),
+            loose,
+            0,
+            CROSS,
+            scan_points=body(both, pose),
+            scan_pose=pose,
+        )
+    start = agent.map.add_place("dead_end", np.array([4.0, 30, -30]), loose, 0, [-math.pi / 2])
+    agent.traversal = Traversal(start, 0, None, None)
+    pose = np.array([4.0, 0.5, 0.0])
+    agent._new_place(arrival(both, pose, CROSS, math.pi / 2), agent.traversal)
+    assert agent.counts["loop_closures"] == 0
+    assert agent.map.loop_closures == []
+    assert len([n for n in agent.map.places() if n.kind == "junction"]) == 3
+    assert agent.counts["loop_candidates_rejected_ambiguous"] == 1
+
+
+def test_a_junction_alike_but_far_from_where_odometry_puts_it_does_not_close() -> None:
+    agent = make_agent()
+    walls = cross_walls(0.0, 0.0)
+    j = agent.map.add_place(
+        "junction",
+        np.array([0.0, 0, -30]),
+        np.diag([0.2, 0.2, 0.01]),
+        0,
+        CROSS,
+        scan_points=body(walls, np.zeros(3)),
+        scan_pose=np.zeros(3),
+    )
+    agent.traversal = Traversal(j, 1, None, None)
+    far = np.array([60.0, 0.0, 0.0])
+    new = agent._new_place(arrival(walls + far[:2], far, CROSS, math.pi), agent.traversal)
+    assert new != j
+    assert agent.counts["loop_closures"] == 0
+
+
+def test_a_junction_with_other_openings_does_not_close() -> None:
+    agent = make_agent()
+    walls = cross_walls(0.0, 0.0)
+    j = agent.map.add_place(
+        "junction",
+        np.array([0.0, 0, -30]),
+        np.diag([0.2, 0.2, 0.01]),
+        0,
+        CROSS,
+        scan_points=body(walls, np.zeros(3)),
+        scan_pose=np.zeros(3),
+    )
+    agent.traversal = Traversal(j, 1, None, None)
+    tee = [0.0, math.pi / 2, math.pi]  # three openings where the stored place has four
+    new = agent._new_place(arrival(walls, np.array([0.3, 0.0, 0.0]), tee, math.pi), agent.traversal)
+    assert new != j
+    assert agent.counts["loop_closures"] == 0
