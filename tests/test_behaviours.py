@@ -132,7 +132,7 @@ def test_the_guard_is_quiet_once_the_plan_is_already_going_home() -> None:
 def test_a_failed_return_after_the_guard_fails_the_mission_without_restarting_the_plan() -> None:
     agent = ScriptedAgent({"undock": 1, "explore": 100, "return": 3, "dock": 1}, guard_at=3)
     agent.fail = {"return"}
-    tree, tips = run(agent)
+    tree, _ = run(agent)
     assert tree.root.status == Status.FAILURE
     assert agent.calls.count("begin_undock") == 1  # the plan did not start over
 

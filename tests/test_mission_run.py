@@ -45,7 +45,7 @@ def test_the_short_mission_explores_closes_its_loop_and_docks(
     short_run: tuple[Path, dict[str, Any]],
 ) -> None:
     _, s = short_run
-    assert SUMMARY_KEYS <= set(s)
+    assert set(s) >= SUMMARY_KEYS
     assert s["outcome"] in OUTCOMES
     assert s["outcome"] == "docked"
     assert s["docked"] is True
