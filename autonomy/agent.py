@@ -88,6 +88,16 @@ class LoopClosureConfig:
     ratio: float = 0.85
 
 
+def _start_heading(path_xy: FloatArray, reach_m: float = 4.0) -> float:
+    """Heading of a path where it starts (over its first ``reach_m``)."""
+    if len(path_xy) < 2:
+        return 0.0
+    d = np.linalg.norm(path_xy - path_xy[0], axis=1)
+    far = np.flatnonzero(d >= reach_m)
+    v = path_xy[far[0] if len(far) else -1] - path_xy[0]
+    return math.atan2(float(v[1]), float(v[0]))
+
+
 class Agent:
     def __init__(
         self,
@@ -439,7 +449,12 @@ class Agent:
         self.traversal = Traversal(node, branch, edge, expect)
         self.at_node = None
         pos, _ = self._pose_now()
-        self.pilot.take(n.branches[branch].heading_rad, pos[:2])
+        quiet = (
+            None
+            if edge is None
+            else min(self.pilot.config.leave_m, 0.5 * self.map.edges[edge].length_m)
+        )
+        self.pilot.take(n.branches[branch].heading_rad, pos[:2], quiet_m=quiet)
 
     def _arrive(self, arrival: Arrival) -> int:
         """Put an arrival into the map; returns the place the vehicle is now at."""
@@ -455,12 +470,20 @@ class Agent:
                 return self._new_place(arrival, trav)
             expected_kind = "dead_end" if n.kind in ("dead_end", "tether") else "junction"
             if expected_kind != arrival.kind:
+                # not the place the map says is at the end of this tunnel: put it on
+                # the map as found (joined to where the tunnel began), do not trust it
                 self.counts["unexpected_places"] += 1
                 self.log(
                     arrival.stamp_ns,
                     "unexpected_place",
                     f"expected a {expected_kind} at place {node}, found a {arrival.kind}",
                 )
+                if trav.from_branch is None:
+                    trav.from_branch = self.map.ensure_branch(
+                        trav.from_node, _start_heading(arrival.path_xy)
+                    )
+                trav.edge = trav.expect = None
+                return self._new_place(arrival, trav)
             self._relocalise_at(node, arrival)
             self.traversal = None
             return node
@@ -490,11 +513,8 @@ class Agent:
             headings_deg=[round(math.degrees(h)) for h in arrival.headings_rad],
             arrived_from_deg=round(math.degrees(arrival.arrived_heading_rad)),
         )
-        if arrival.kind == "junction":
-            kept = self._recognise(nid, arrival)
-            if kept is not None:
-                return kept
-        return nid
+        kept = self._recognise(nid, arrival)
+        return nid if kept is None else kept
 
     def _register_to(self, node: int, arrival: Arrival) -> Any:
         n = self.map.nodes[node]
@@ -509,15 +529,17 @@ class Agent:
         return register_points(arrival.scan_points, n.scan_points, guess)
 
     def _recognise(self, new: int, arrival: Arrival) -> int | None:
-        """Is the junction just found one already in the map? Odometry (a Mahalanobis
+        """Is the place just found one already in the map? Odometry (a Mahalanobis
         gate on position), depth, structure (the same openings) and geometry (its turn of
-        sonar registers onto the stored one) must all agree, for exactly one place."""
+        sonar registers onto the stored one) must all agree, for exactly one place of the
+        same kind (a dead end may be the tether's)."""
         cfg = self.loop
         gate = chi2.ppf(cfg.gate_quantile, 2)
         tol = math.radians(cfg.heading_tolerance_deg)
         cands = []
         for n in list(self.map.places()):
-            if n.id == new or n.kind != "junction":
+            alike = n.kind == arrival.kind or (arrival.kind == "dead_end" and n.kind == "tether")
+            if n.id == new or not alike:
                 continue
             m2 = self._mahalanobis2_xy(n.xyz[:2], n.covariance_xy_yaw, cfg.place_sigma_m)
             if m2 > gate or abs(float(n.xyz[2] - arrival.xyz[2])) > cfg.depth_gate_m:
@@ -571,7 +593,7 @@ class Agent:
         self.log(
             arrival.stamp_ns,
             "loop_closure",
-            f"junction {new} is place {old}: m2 {m2:.1f}, scan rms {reg.rms_m:.2f} m,"
+            f"{self.map.nodes[old].kind.replace('_', ' ')} {new} is place {old}: m2 {m2:.1f}, scan rms {reg.rms_m:.2f} m,"
             f" correction {math.hypot(correction[0], correction[1]):.2f} m",
             kept=old,
             merged=new,
@@ -709,7 +731,7 @@ class Agent:
             # turn back the way we came, expecting the place we left
             pos, _ = self._pose_now()
             self.traversal = Traversal(trav.from_node, None, None, trav.from_node)
-            self.pilot.take(wrap(self.pilot.axis + math.pi), pos[:2])
+            self.pilot.take(wrap(self.pilot.axis + math.pi), pos[:2], quiet_m=0.0)
             self.log(self.stamp_ns, "return", f"turning back to place {trav.from_node}")
         elif self.at_node is None and trav is not None:
             self.traversal = Traversal(trav.from_node, trav.from_branch, trav.edge, trav.expect)

@@ -48,6 +48,7 @@ class PilotConfig(BaseModel):
         115.0, gt=90, lt=180, description="openings further back belong to places behind"
     )
     axis_reach_m: float = Field(3.0, gt=0, description="travel whose direction is the axis")
+    stall_s: float = Field(20.0, gt=0, description="no headway this long ends the tunnel")
     recentre_radius_m: float = Field(3.5, gt=0)
     recentre_clearance_m: float = Field(1.0, gt=0, description="least clearance at the middle")
     recentre_min_m: float = Field(0.7, ge=0, description="re-centre when further than this")
@@ -106,21 +107,30 @@ class Pilot:
         self._survey_until: int | None = None
         self._hold_goal: Goal = Hold()
         self._quiet_from: FloatArray | None = None  # no place is looked for near here
+        self._quiet_m = self.config.leave_m
         self._lost_ticks = 0
         self._recentre_pending = False
         self._recentre_to: FloatArray | None = None
         self._recentre_until = 0
+        self._stall_xy: FloatArray | None = None
+        self._stall_ns = 0
+        self._turn_from_ns: int | None = None
 
     # -- commands from the behaviours ------------------------------------------------
 
-    def take(self, heading_rad: float, xy: FloatArray) -> None:
-        """Leave the current place along ``heading_rad``."""
+    def take(self, heading_rad: float, xy: FloatArray, *, quiet_m: float | None = None) -> None:
+        """Leave the current place along ``heading_rad``; look for the next place only
+        ``quiet_m`` (default ``leave_m``) from here: less on a known tunnel shorter than
+        that, none when turning back mid-tunnel."""
         self.axis = wrap(heading_rad)
         self.state = "turning"
         self.arrival = None
         start = np.asarray(xy, dtype=np.float64)[:2].copy()
         self._leg = _Leg(start, [start.copy()])
         self._quiet_from = start.copy()
+        self._quiet_m = self.config.leave_m if quiet_m is None else max(0.0, quiet_m)
+        self._stall_xy = None
+        self._turn_from_ns = None
         self._side_ticks = self._end_ticks = 0
 
     def hold(self, goal: Goal | None = None) -> None:
@@ -161,32 +171,38 @@ class Pilot:
                 self._leg.path.append(xy.copy())
                 self._leg.travelled_m += step
         if self.state == "turning":
-            if abs(wrap(self.axis - yaw)) < math.radians(cfg.turn_done_deg):
+            if self._turn_from_ns is None:
+                self._turn_from_ns = sense.stamp_ns
+            turned = abs(wrap(self.axis - yaw)) < math.radians(cfg.turn_done_deg)
+            if turned or (sense.stamp_ns - self._turn_from_ns) / 1e9 > cfg.stall_s:
                 self.state = "following"
+                self._turn_from_ns = None
             else:
                 return Turn(self.axis)
         if self.state == "following":
             self._track_axis(pic, xy)
             quiet = self._quiet_from
-            if quiet is None or float(np.linalg.norm(xy - quiet)) >= cfg.leave_m:
+            if quiet is None or float(np.linalg.norm(xy - quiet)) >= self._quiet_m:
                 side = self._side_opening(pic)
                 self._side_ticks = self._side_ticks + 1 if side is not None else 0
-                ahead = pic.free_along(self.axis)
-                blocked = (
-                    ahead < cfg.dead_end_free_m
-                    and nearest_opening(
-                        pic.openings_world, self.axis, math.radians(cfg.side_min_deg)
-                    )
-                    is None
-                )
-                self._end_ticks = self._end_ticks + 1 if blocked else 0
                 if self._side_ticks >= cfg.confirm_ticks:
                     self.state = "centring"
                     self._centring_from = xy.copy()
                     self._lost_ticks = 0
-                elif self._end_ticks >= cfg.dead_end_ticks:
-                    self._begin_survey(sense.stamp_ns)
-                    return Hold()
+                    return Follow(self.axis)
+            # the way ahead closing in ends the tunnel wherever it happens (a recess
+            # beside a junction is a dead end a few metres long)
+            ahead = pic.free_along(self.axis)
+            blocked = (
+                ahead < cfg.dead_end_free_m
+                and nearest_opening(pic.openings_world, self.axis, math.radians(cfg.side_min_deg))
+                is None
+            )
+            self._end_ticks = self._end_ticks + 1 if blocked else 0
+            stalled = self._stalled(sense.stamp_ns, xy)
+            if self._end_ticks >= cfg.dead_end_ticks or stalled:
+                self._begin_survey(sense.stamp_ns)
+                return Hold()
             return Follow(self.axis)
         if self.state == "centring":
             # the axis is held: the openings of the place ahead would pull it round
@@ -249,6 +265,15 @@ class Pilot:
         if self.state == "holding":
             return self._hold_goal
         return Hold()
+
+    def _stalled(self, stamp_ns: int, xy: FloatArray) -> bool:
+        """No headway for ``stall_s`` while following: whatever is ahead, it is the
+        end of this tunnel for the vehicle."""
+        if self._stall_xy is None or float(np.linalg.norm(xy - self._stall_xy)) > 0.5:
+            self._stall_xy = xy.copy()
+            self._stall_ns = stamp_ns
+            return False
+        return (stamp_ns - self._stall_ns) / 1e9 >= self.config.stall_s
 
     def _track_axis(self, pic: Picture, xy: FloatArray) -> None:
         """The tunnel's axis: the direction the vehicle has been going over the last
@@ -325,6 +350,8 @@ class Pilot:
             self.state = "turning"
             self._side_ticks = self._end_ticks = 0
             self._quiet_from = xy.copy()
+            self._quiet_m = self.config.leave_m
+            self._stall_xy = None
             return Turn(self.axis)
         kind: Literal["junction", "dead_end"] = "junction" if len(others) >= 2 else "dead_end"
         path = self.leg_path()
