@@ -593,7 +593,8 @@ class Agent:
         self.log(
             arrival.stamp_ns,
             "loop_closure",
-            f"{self.map.nodes[old].kind.replace('_', ' ')} {new} is place {old}: m2 {m2:.1f},"
+            f"{self.map.nodes[old].kind.replace('_', ' ')} {new} is place {old}:"
+            f" m2 {m2:.1f},"
             f" scan rms {reg.rms_m:.2f} m, correction {math.hypot(correction[0], correction[1]):.2f} m",
             kept=old,
             merged=new,
