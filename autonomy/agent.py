@@ -594,8 +594,8 @@ class Agent:
             arrival.stamp_ns,
             "loop_closure",
             f"{self.map.nodes[old].kind.replace('_', ' ')} {new} is place {old}:"
-            f" m2 {m2:.1f},"
-            f" scan rms {reg.rms_m:.2f} m, correction {math.hypot(correction[0], correction[1]):.2f} m",
+            f" m2 {m2:.1f}, scan rms {reg.rms_m:.2f} m,"
+            f" correction {math.hypot(correction[0], correction[1]):.2f} m",
             kept=old,
             merged=new,
             mahalanobis2=m2,
