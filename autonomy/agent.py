@@ -85,6 +85,7 @@ class LoopClosureConfig:
     max_rms_m: float = 0.25
     min_inliers: float = 0.6
     descriptor_threshold: float = 1.0
+    fix_floor_m: float = 0.3
     ratio: float = 0.85
 
 
@@ -159,6 +160,7 @@ class Agent:
         self._last_cmd: ThrusterCommand | None = None
         self._depth_target: float | None = -initial_pose[2]
         self._dock_phase = "idle"
+        self._dock_target: tuple[float, float] = (initial_pose[0], initial_pose[1])
         self._dock_attempts = 0
         self._dock_deadline = 0
         self._settle_from: int | None = None
@@ -478,6 +480,15 @@ class Agent:
                     "unexpected_place",
                     f"expected a {expected_kind} at place {node}, found a {arrival.kind}",
                 )
+                if trav.edge is not None:
+                    edge = self.map.edges.get(trav.edge)
+                    if edge is not None:
+                        edge.failures += 1
+                        if edge.failures >= 2:
+                            edge.blocked = True  # routes avoid it from now on
+                            self.log(
+                                arrival.stamp_ns, "edge_blocked", f"tunnel {edge.id} not passable"
+                            )
                 if trav.from_branch is None:
                     trav.from_branch = self.map.ensure_branch(
                         trav.from_node, _start_heading(arrival.path_xy)
@@ -562,6 +573,13 @@ class Agent:
         if not cands:
             return None
         if len(cands) > 1:
+            # several candidates all within a few metres of each other are one place
+            # the map holds more than once (found again when the way there was lost):
+            # take the best; alike places further apart are a repetitive tunnel
+            xy = np.array([self.map.nodes[c[0]].xyz[:2] for c in cands])
+            if float(np.max(np.linalg.norm(xy - xy[0], axis=1))) <= 3.0:
+                cands = [min(cands, key=lambda c: (c[2].rms_m, c[1]))]
+        if len(cands) > 1:
             self.counts["loop_candidates_rejected_ambiguous"] += 1
             self.log(
                 arrival.stamp_ns,
@@ -575,7 +593,7 @@ class Agent:
         z = compose(n.scan_pose, reg.pose)
         correction = z - arrival.scan_pose
         correction[2] = wrap(float(correction[2]))
-        R = n.covariance_xy_yaw + reg.covariance
+        R = self._fix_covariance(n.covariance_xy_yaw, reg.covariance)
         outcome = self.navigator.nav.update_pose(z, R)
         closure = LoopClosure(
             arrival.stamp_ns,
@@ -604,15 +622,19 @@ class Agent:
         )
         return old
 
-    def _relocalise_at(self, node: int, arrival: Arrival) -> None:
+    def _relocalise_at(self, node: int, arrival: Arrival) -> Any:
+        """Register the survey onto the place's stored one and fix the pose with it;
+        returns the registration (or None when it failed)."""
         reg = self._register_to(node, arrival)
         n = self.map.nodes[node]
         if isinstance(reg, NoRegistration) or not reg.converged or reg.inlier_fraction < 0.5:
             self.counts["relocalisations_rejected"] += 1
-            return
+            return None
         assert n.scan_pose is not None
         z = compose(n.scan_pose, reg.pose)
-        outcome = self.navigator.nav.update_pose(z, n.covariance_xy_yaw + reg.covariance)
+        outcome = self.navigator.nav.update_pose(
+            z, self._fix_covariance(n.covariance_xy_yaw, reg.covariance)
+        )
         self.counts["relocalisations" if outcome == "accepted" else "relocalisations_rejected"] += 1
         self.log(
             arrival.stamp_ns,
@@ -621,6 +643,19 @@ class Agent:
             node=node,
             outcome=str(outcome),
         )
+        return reg
+
+    def _fix_covariance(self, stored: FloatArray, measured: FloatArray) -> FloatArray:
+        """Covariance of a pose fix at a stored place: the place's own (when it was
+        stored), the registration's, and a floor for what neither knows - the stored
+        pose and the current estimate share the drift accumulated before the place was
+        first found, so without the floor repeated fixes would make the filter more
+        certain than it is and the next honest fix would fail the gate."""
+        floor = np.diag(
+            [self.loop.fix_floor_m**2, self.loop.fix_floor_m**2, math.radians(1.0) ** 2]
+        )
+        out: FloatArray = stored + measured + floor
+        return out
 
     # -- exploring -------------------------------------------------------------------
 
@@ -790,18 +825,34 @@ class Agent:
             if arrival is None:
                 return "running"
             self.pilot.arrival = None
-            self._relocalise_at(tether, arrival)
+            reg = self._relocalise_at(tether, arrival)
+            # The tether point found with the sonar: the survey registered onto the turn
+            # taken at the tether before undocking puts the tether at -R'(t) in the
+            # vehicle's frame. The approach is servoed to that point as placed by the
+            # current estimate (good to centimetres over the few metres left), so a
+            # map position a little off does not move the docking point.
+            self._dock_target = (float(t.xyz[0]), float(t.xyz[1]))
+            if reg is not None and t.scan_pose is not None:
+                x = nav.x.reshape(-1)
+                here = np.array([float(x[X]), float(x[Y]), float(x[YAW])])
+                tether_in_body = relative_pose(reg.pose, np.zeros(3))
+                target = compose(here, tether_in_body)
+                self._dock_target = (float(target[0]), float(target[1]))
+            self.log(
+                self.stamp_ns,
+                "dock_target",
+                f"tether at ({self._dock_target[0]:.2f}, {self._dock_target[1]:.2f})"
+                + (" from the sonar" if reg is not None else " from the map (no registration)"),
+                registered=reg is not None,
+                rms_m=float(reg.rms_m) if reg is not None else None,
+            )
             self._dock_phase = "approach"
             self._settle_from = None
         if self._dock_phase == "approach":
-            self.goal = GoTo(
-                float(t.xyz[0]),
-                float(t.xyz[1]),
-                0.15,
-                float(t.scan_pose[2]) if t.scan_pose is not None else None,
-            )
+            tx, ty = self._dock_target
+            self.goal = GoTo(tx, ty, 0.15, None)
             x = nav.x.reshape(-1)
-            d = math.hypot(float(x[X] - t.xyz[0]), float(x[Y] - t.xyz[1]))
+            d = math.hypot(float(x[X]) - tx, float(x[Y]) - ty)
             speed = math.hypot(float(x[4]), float(x[5]))
             if d < 0.5 * tolerance_m and speed < 0.05:
                 if self._settle_from is None:
@@ -839,17 +890,18 @@ class Agent:
         home = self.home_distance_m()
         if home is None:
             return None
-        speed = self.vehicle.cruise_speed_mps
-        places = max(1, len(self.map.places()))
-        time_home = (
-            lim.return_margin * (home / speed + min(places, 20) * self.pilot.config.survey_s)
-            + 240.0
-        )
+        # The speed made good so far (surveys, turns and slowing included), once
+        # there is enough of the mission to say; until then a cautious share of cruise.
+        elapsed_s = now / NS
+        speed = 0.6 * self.vehicle.cruise_speed_mps
+        if elapsed_s > 300.0 and self.distance_m > 50.0:
+            speed = min(speed / 0.6, max(0.05, self.distance_m / elapsed_s))
+        time_home = lim.return_margin * home / speed + 240.0  # + docking
         left = lim.duration_s - now / NS
         if left <= time_home:
             return f"time: {left:.0f} s left, {time_home:.0f} s needed to get home"
         cruise_power = self.vehicle.hotel_power_w + self.vehicle.propulsion_power_w * 0.12
-        energy_home = lim.return_margin * cruise_power * time_home / 3600.0
+        energy_home = cruise_power * time_home / 3600.0  # time_home has the margin
         left_wh = self.vehicle.energy_wh * (1.0 - lim.energy_reserve_fraction) - self.energy_used_wh
         if left_wh <= energy_home:
             return (

@@ -80,6 +80,8 @@ class Edge:
     length_m: float
     path_xy: FloatArray
     landmarks: list[int] = field(default_factory=list)
+    failures: int = 0  # times the place at its end was not found when followed
+    blocked: bool = False  # left out of routes
 
     def other(self, node: int) -> int:
         return self.b if node == self.a else self.a
@@ -272,6 +274,8 @@ class TopologicalMap:
             if d > dist.get(u, math.inf):
                 continue
             for e in sorted(self.incident(u), key=lambda e: e.id):
+                if e.blocked:
+                    continue
                 v = e.other(u)
                 nd = d + e.length_m
                 if nd < dist.get(v, math.inf) - 1e-9:
