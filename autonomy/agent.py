@@ -23,6 +23,9 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
 from autonomy.control import ControlConfig, Controller, Goal, GoTo, Hold, picture
@@ -166,6 +169,8 @@ class Agent:
         self._settle_from: int | None = None
         self._scan_done = False
         self._radial_pending: list[RadialSonarScan] = []
+        self._crumbs: list[FloatArray] = []  # the estimated track, a point a metre
+        self._retrace: list[FloatArray] | None = None
         self._landmark_by_descriptor: dict[int, int] = {}
 
     # -- sensing -------------------------------------------------------------------
@@ -192,6 +197,8 @@ class Agent:
             self.poses.add(
                 stamp, np.array([p.x, p.y, p.z]), p.roll, p.pitch, p.yaw, self.distance_m
             )
+            if not self._crumbs or float(np.linalg.norm(xy - self._crumbs[-1])) >= 1.0:
+                self._crumbs.append(xy.copy())
         elif isinstance(msg, RadialSonarScan):
             self._radial_pending.append(msg)  # placed once the estimate covers its last beam
         elif isinstance(msg, CollisionEvent):
@@ -749,14 +756,19 @@ class Agent:
         tether = self.map.tether()
         if tether is None:
             return None
+        t = self.map.nodes[tether]
+        pos, _ = self._pose_now()
+        # no way on the map: twice the straight line (the track home is longer)
+        fallback = 2.0 * float(np.linalg.norm(pos[:2] - t.xyz[:2]))
         if self.at_node is not None:
-            return self.map.route_length(self.at_node, tether)
+            d = self.map.route_length(self.at_node, tether)
+            return fallback if d is None else d
         trav = self.traversal
         if trav is None:
-            return None
+            return fallback
         back = self.map.route_length(trav.from_node, tether)
         if back is None:
-            return None
+            return fallback
         return back + self.pilot.travelled_m
 
     def begin_return(self) -> None:
@@ -773,12 +785,14 @@ class Agent:
             self.traversal = Traversal(trav.from_node, trav.from_branch, trav.edge, trav.expect)
 
     def return_step(self) -> Status:
-        self.drive()
-        self._handle_arrival()
         tether = self.map.tether()
         if tether is None:
             return "failure"
         t = self.map.nodes[tether]
+        if self._retrace is not None:
+            return self._retrace_step(t.xyz[:2])
+        self.drive()
+        self._handle_arrival()
         if self.at_node is None:
             trav = self.traversal
             if trav is not None and trav.expect == tether:
@@ -796,11 +810,59 @@ class Agent:
         route = self.map.route(self.at_node, tether)
         if route is None:
             self.log(
-                self.stamp_ns, "no_way_home", f"no route from place {self.at_node} to the tether"
+                self.stamp_ns,
+                "no_way_home",
+                f"no route from place {self.at_node} to the tether on the map: retracing the track",
             )
-            return "failure"
+            return self._begin_retrace()
         node, edge = route[0]
         self._leave(node, self.map.edges[edge].branch_at(node), edge)
+        return "running"
+
+    # -- the fallback home: back along the vehicle's own track -------------------------
+
+    def _begin_retrace(self) -> Status:
+        """The shortest way home through where the vehicle has been: its estimated
+        track as a graph (consecutive points, and points within 1.5 m of each other:
+        the same place passed twice), searched from here to the first point."""
+        crumbs = np.asarray(self._crumbs, dtype=np.float64).reshape(-1, 2)
+        pos, _ = self._pose_now()
+        if len(crumbs) < 2:
+            return "failure"
+        n = len(crumbs)
+        rows: list[int] = list(range(n - 1))
+        cols: list[int] = list(range(1, n))
+        w: list[float] = np.linalg.norm(np.diff(crumbs, axis=0), axis=1).tolist()
+        tree = cKDTree(crumbs)
+        for i, j in sorted(tree.query_pairs(1.5)):
+            rows.append(i)
+            cols.append(j)
+            w.append(float(np.linalg.norm(crumbs[i] - crumbs[j])) + 1e-3)
+        graph = csr_matrix((w, (rows, cols)), shape=(n, n))
+        here = int(tree.query(pos[:2])[1])
+        dist, pred = dijkstra(graph, directed=False, indices=here, return_predecessors=True)
+        if not np.isfinite(dist[0]):
+            return "failure"
+        path = [0]
+        while path[-1] != here:
+            path.append(int(pred[path[-1]]))
+        self._retrace = [crumbs[k].copy() for k in reversed(path)]
+        self.pilot.hold()
+        self.log(self.stamp_ns, "retrace", f"retracing {dist[0]:.0f} m of track to the tether")
+        return "running"
+
+    def _retrace_step(self, tether_xy: FloatArray) -> Status:
+        assert self._retrace is not None
+        pos, _ = self._pose_now()
+        while len(self._retrace) > 1 and float(np.linalg.norm(self._retrace[0] - pos[:2])) < 2.0:
+            self._retrace.pop(0)
+        if float(np.linalg.norm(pos[:2] - tether_xy)) < 3.0 or not self._retrace:
+            self._retrace = None
+            self.pilot.hold()
+            self.at_node = self.map.tether()
+            return "success"
+        wp = self._retrace[0]
+        self.goal = GoTo(float(wp[0]), float(wp[1]), 0.35, None)
         return "running"
 
     # -- docking ---------------------------------------------------------------------
