@@ -177,6 +177,14 @@ class Controller:
             yaw_cmd = self._yaw(heading, x)
             speed_f = max(-goal.speed_mps, min(goal.speed_mps, 0.6 * fwd))
             speed_l = max(-goal.speed_mps, min(goal.speed_mps, 0.6 * left))
+            if pic is not None and (speed_f or speed_l):
+                # never into a wall the sonar sees: slow as the way in the direction of
+                # motion closes (the cast already keeps the clearance)
+                motion = math.atan2(speed_l, speed_f) + float(x[YAW])
+                room = pic.free_along(motion)
+                scale = min(1.0, max(0.0, (room - 0.2) / 1.0))
+                speed_f *= scale
+                speed_l *= scale
             surge = self._surge_for(speed_f, u)
             sway = 2.0 * (speed_l - v)
         else:
