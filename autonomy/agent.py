@@ -888,6 +888,14 @@ class Agent:
                 return "running"
             self.pilot.arrival = None
             reg = self._relocalise_at(tether, arrival)
+            if reg is None:
+                # the sonar does not see the tether's surroundings here: this is not the
+                # tether (or not yet); survey again, then give up
+                self.log(self.stamp_ns, "dock_failed", "the tether was not found with the sonar")
+                if self._dock_attempts >= max_attempts:
+                    return "failure"
+                self.begin_dock()
+                return "running"
             # The tether point found with the sonar: the survey registered onto the turn
             # taken at the tether before undocking puts the tether at -R'(t) in the
             # vehicle's frame. The approach is servoed to that point as placed by the

@@ -1,12 +1,13 @@
-# The default mission (`minefish mission run` with no file): undock from the tether in a
+# The default mission (`minefish run` with no file): undock from the tether in a
 # small procedural mine, explore it (up to 3 km of travel or 80 min), come home, dock.
+# missions/campaign_mines.yaml is the same mission in the larger mine_small.yaml world.
 # Every key below is at its default unless the comment says otherwise; the schema and
 # all defaults are in autonomy/mission.py. Paths are relative to this file.
 name: explore-and-return
 seed: 0                          # the run's seed (sensor noise...); --seed overrides it
 
 world:
-  file: worlds/mine_small.yaml   # ~600 m single-level mine, one loop, two headings
+  file: worlds/mine_loop.yaml    # 460 m single-level mine with one loop
                                  # (or write a world spec inline here, with kind:)
 
 # simulator:                     # default: every simulator setting at its default;
