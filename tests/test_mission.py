@@ -27,7 +27,14 @@ from hil.world.mine import MineSpec
 from minefish.errors import InvalidInputError
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
-EXAMPLES = ["explore_and_return", "mine_two_levels", "mine_pcr", "cave_survey"]
+EXAMPLES = [
+    "explore_and_return",
+    "campaign_mines",
+    "short_loop",
+    "mine_two_levels",
+    "mine_pcr",
+    "cave_survey",
+]
 
 MINIMAL = """\
 name: tiny
@@ -64,9 +71,9 @@ def _error(path: Path) -> str:
 def test_every_example_mission_loads(name: str) -> None:
     loaded = load_mission(MISSIONS / f"{name}.yaml")
     assert loaded.mission.name
-    assert loaded.world_file is not None
-    assert loaded.world_file.is_file()
-    assert loaded.world_base_dir == loaded.world_file.parent
+    if loaded.world_file is not None:  # a world file, not an inline world spec
+        assert loaded.world_file.is_file()
+        assert loaded.world_base_dir == loaded.world_file.parent
     assert loaded.mission.return_to_tether is not None
     assert next(k for k, _ in loaded.mission.steps) == "undock"
     assert isinstance(loaded.simulator, SimulatorConfig)
@@ -81,7 +88,7 @@ def test_default_mission_is_the_explore_and_return_file() -> None:
     m = loaded.mission
     assert m.name == "explore-and-return"
     assert loaded.world_file is not None
-    assert loaded.world_file.name == "mine_small.yaml"
+    assert loaded.world_file.name == "mine_loop.yaml"
     assert loaded.world_spec.model_dump()["kind"] == "mine"
     assert m.limits.duration_s == 3600
     assert m.explore is not None
@@ -367,7 +374,7 @@ def test_mission_model_alone_validates_inline_data() -> None:
 def test_check_mission_summary(tmp_path: Path) -> None:
     text = check_mission(default_mission_path())
     assert "explore-and-return" in text
-    assert "mine 'small-mine'" in text
+    assert "mine 'loop-mine'" in text
     assert "mine_small.yaml" in text
     assert "undock" in text
     assert "explore (nearest_first" in text
