@@ -90,10 +90,10 @@ def test_default_mission_is_the_explore_and_return_file() -> None:
     assert loaded.world_file is not None
     assert loaded.world_file.name == "mine_loop.yaml"
     assert loaded.world_spec.model_dump()["kind"] == "mine"
-    assert m.limits.duration_s == 3600
+    assert m.limits.duration_s == 5400
     assert m.explore is not None
-    assert m.explore.max_distance_m == 1000
-    assert m.explore.max_time_s == 2400
+    assert m.explore.max_distance_m == 3000
+    assert m.explore.max_time_s == 4800
     assert [k for k, _ in m.steps] == ["undock", "explore", "return_to_tether", "dock"]
 
 
@@ -375,7 +375,7 @@ def test_check_mission_summary(tmp_path: Path) -> None:
     text = check_mission(default_mission_path())
     assert "explore-and-return" in text
     assert "mine 'loop-mine'" in text
-    assert "mine_small.yaml" in text
+    assert "mine_loop.yaml" in text
     assert "undock" in text
     assert "explore (nearest_first" in text
     assert "dock" in text
