@@ -379,7 +379,7 @@ def test_check_mission_summary(tmp_path: Path) -> None:
     assert "undock" in text
     assert "explore (nearest_first" in text
     assert "dock" in text
-    assert "1000 m" in text
+    assert "3000 m" in text
     assert "2400 s" in text
     assert "duration 3600 s" in text
     assert "max depth none" in text
