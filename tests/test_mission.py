@@ -380,8 +380,8 @@ def test_check_mission_summary(tmp_path: Path) -> None:
     assert "explore (nearest_first" in text
     assert "dock" in text
     assert "3000 m" in text
-    assert "2400 s" in text
-    assert "duration 3600 s" in text
+    assert "4800 s" in text
+    assert "duration 5400 s" in text
     assert "max depth none" in text
     with pytest.raises(InvalidInputError):
         check_mission(_write(tmp_path, MINIMAL.replace("w.yaml", "gone.yaml")))
