@@ -478,6 +478,10 @@ class Agent:
             if n is None:
                 return self._new_place(arrival, trav)
             expected_kind = "dead_end" if n.kind in ("dead_end", "tether") else "junction"
+            if arrival.kind == "junction" and trav.edge is not None:
+                split = self._split_edge(trav, arrival)
+                if split is not None:
+                    return split
             if expected_kind != arrival.kind:
                 # not the place the map says is at the end of this tunnel: put it on
                 # the map as found (joined to where the tunnel began), do not trust it
@@ -506,6 +510,60 @@ class Agent:
             self.traversal = None
             return node
         return self._new_place(arrival, trav)
+
+    def _split_edge(self, trav: Traversal, arrival: Arrival) -> int | None:
+        """A junction part-way along a known tunnel (missed when the tunnel was first
+        followed): the tunnel becomes two, through the new junction, if the junction
+        has an opening straight on; the way on is then a known tunnel again. Returns
+        the new junction, or None when it does not fit (then it is unexpected)."""
+        assert trav.edge is not None
+        assert trav.expect is not None
+        edge = self.map.edges.get(trav.edge)
+        far = self.map.nodes.get(trav.expect)
+        if edge is None or far is None:
+            return None
+        pos = arrival.xyz[:2]
+        if float(np.linalg.norm(far.xyz[:2] - pos)) < 5.0:
+            return None  # this is the place expected (or as near as makes no odds)
+        on = wrap(arrival.arrived_heading_rad + math.pi)
+        straight = [h for h in arrival.headings_rad if abs(wrap(h - on)) < math.radians(45)]
+        if not straight:
+            return None
+        path = edge.path_xy if edge.a == trav.from_node else edge.path_xy[::-1]
+        k = int(np.argmin(np.linalg.norm(path - pos, axis=1)))
+        if k == 0 or k >= len(path) - 1:
+            return None
+        a, b = trav.from_node, trav.expect
+        ba, bb = edge.branch_at(a), edge.branch_at(b)
+        del self.map.edges[edge.id]
+        nid = self.map.add_place(
+            "junction",
+            arrival.xyz,
+            arrival.covariance_xy_yaw,
+            arrival.stamp_ns,
+            arrival.headings_rad,
+            scan_points=arrival.scan_points,
+            scan_pose=arrival.scan_pose,
+        )
+        back = self.map.ensure_branch(nid, arrival.arrived_heading_rad)
+        ahead = self.map.ensure_branch(nid, straight[0])
+        first = np.vstack([path[: k + 1], pos[None, :]])
+        second = np.vstack([pos[None, :], path[k:]])
+        self.map.connect(a, ba, nid, back, first, [])
+        self.map.connect(nid, ahead, b, bb, second, list(edge.landmarks))
+        self.traversal = None
+        self.counts["edges_split"] = self.counts.get("edges_split", 0) + 1
+        self.log(
+            arrival.stamp_ns,
+            "place",
+            f"new junction {nid} part-way along tunnel {edge.id} (missed before): tunnel split",
+            node=nid,
+            headings_deg=[round(math.degrees(h)) for h in arrival.headings_rad],
+            arrived_from_deg=round(math.degrees(arrival.arrived_heading_rad)),
+        )
+        if self.plan and self.plan[0][0] == b:
+            self.plan = []  # replanned from the new junction
+        return nid
 
     def _new_place(self, arrival: Arrival, trav: Traversal) -> int:
         nid = self.map.add_place(
