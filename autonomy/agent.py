@@ -495,11 +495,23 @@ class Agent:
                     edge = self.map.edges.get(trav.edge)
                     if edge is not None:
                         edge.failures += 1
-                        if edge.failures >= 2:
+                        if edge.failures >= 3:
                             edge.blocked = True  # routes avoid it from now on
                             self.log(
                                 arrival.stamp_ns, "edge_blocked", f"tunnel {edge.id} not passable"
                             )
+                        elif arrival.kind == "dead_end":
+                            # A dead end in a tunnel already followed is the sonar's
+                            # mistake (rubble, a stall), not the tunnel's: push on along
+                            # it, still expecting the place at its end.
+                            pos, _ = self._pose_now()
+                            self.pilot.take(
+                                wrap(arrival.arrived_heading_rad + math.pi), pos[:2], quiet_m=3.0
+                            )
+                            self.log(
+                                arrival.stamp_ns, "push_on", f"pushing on along tunnel {edge.id}"
+                            )
+                            return -1
                 if trav.from_branch is None:
                     trav.from_branch = self.map.ensure_branch(
                         trav.from_node, _start_heading(arrival.path_xy)
@@ -729,7 +741,8 @@ class Agent:
         if arrival is None:
             return
         self.pilot.arrival = None
-        self.at_node = self._arrive(arrival)
+        at = self._arrive(arrival)
+        self.at_node = None if at < 0 else at  # -1: still on the tunnel (pushing on)
 
     def begin_explore(self) -> None:
         self.explore_started_ns = self.stamp_ns
@@ -912,7 +925,7 @@ class Agent:
     def _retrace_step(self, tether_xy: FloatArray) -> Status:
         assert self._retrace is not None
         pos, _ = self._pose_now()
-        while len(self._retrace) > 1 and float(np.linalg.norm(self._retrace[0] - pos[:2])) < 2.0:
+        while len(self._retrace) > 1 and float(np.linalg.norm(self._retrace[0] - pos[:2])) < 3.0:
             self._retrace.pop(0)
         if float(np.linalg.norm(pos[:2] - tether_xy)) < 3.0 or not self._retrace:
             self._retrace = None
@@ -920,7 +933,7 @@ class Agent:
             self.at_node = self.map.tether()
             return "success"
         wp = self._retrace[0]
-        self.goal = GoTo(float(wp[0]), float(wp[1]), 0.35, None)
+        self.goal = GoTo(float(wp[0]), float(wp[1]), 0.45, None)
         return "running"
 
     # -- docking ---------------------------------------------------------------------
