@@ -77,6 +77,7 @@ class Traversal:
     edge: int | None
     expect: int | None
     landmarks: list[int] = field(default_factory=list)
+    evidence: dict[int, int] = field(default_factory=dict)  # tunnel id -> slide-image matches
 
 
 @dataclass
@@ -88,8 +89,21 @@ class LoopClosureConfig:
     max_rms_m: float = 0.25
     min_inliers: float = 0.6
     descriptor_threshold: float = 1.0
+    min_support: int = 2  # slide-image matches that make a place expected
+    max_rms_supported_m: float = 0.4
+    min_inliers_supported: float = 0.45
     fix_floor_m: float = 0.3
     ratio: float = 0.85
+
+
+def _same_openings(branches: list[Any], headings: list[float], tol: float, slack: int) -> bool:
+    """The openings agree: counts within ``slack``, and every opening of the place with
+    fewer matched by one of the other's within ``tol``."""
+    stored = [b.heading_rad for b in branches]
+    if abs(len(stored) - len(headings)) > slack:
+        return False
+    few, many = (stored, headings) if len(stored) <= len(headings) else (headings, stored)
+    return all(min(abs(wrap(h - g)) for g in many) <= tol for h in few)
 
 
 def _start_heading(path_xy: FloatArray, reach_m: float = 4.0) -> float:
@@ -151,6 +165,7 @@ class Agent:
             "loop_closures": 0,
             "loop_candidates_rejected_ambiguous": 0,
             "loop_candidates_rejected_registration": 0,
+            "loop_candidates_rejected_structure": 0,
             "relocalisations": 0,
             "relocalisations_rejected": 0,
             "landmarks": 0,
@@ -330,8 +345,12 @@ class Agent:
             self.counts["landmark_matches_far"] += 1  # alike, but not where it could be
             return
         # On a new tunnel a recognised landmark means the tunnel is not new: the map
-        # has no way for that (tunnels meet at places), so it is logged and not used.
+        # has no way for that (tunnels meet at places), so it does not correct the
+        # estimate. It is kept as evidence: the place at the end of this tunnel is
+        # likely to be one at an end of the tunnel the landmark is on.
         self.counts["landmark_matches_inconsistent"] += 1
+        if node.edge is not None:
+            trav.evidence[node.edge] = trav.evidence.get(node.edge, 0) + 1
         self.log(
             image.stamp_ns,
             "landmark_rejected",
@@ -593,6 +612,7 @@ class Agent:
                 trav.from_node, trav.from_branch, nid, bi, arrival.path_xy, trav.landmarks
             )
         self.traversal = None
+        evidence = dict(trav.evidence)
         self.log(
             arrival.stamp_ns,
             "place",
@@ -601,7 +621,7 @@ class Agent:
             headings_deg=[round(math.degrees(h)) for h in arrival.headings_rad],
             arrived_from_deg=round(math.degrees(arrival.arrived_heading_rad)),
         )
-        kept = self._recognise(nid, arrival)
+        kept = self._recognise(nid, arrival, evidence)
         return nid if kept is None else kept
 
     def _register_to(self, node: int, arrival: Arrival) -> Any:
@@ -616,7 +636,9 @@ class Agent:
         guess = relative_pose(n.scan_pose, arrival.scan_pose)
         return register_points(arrival.scan_points, n.scan_points, guess)
 
-    def _recognise(self, new: int, arrival: Arrival) -> int | None:
+    def _recognise(
+        self, new: int, arrival: Arrival, evidence: dict[int, int] | None = None
+    ) -> int | None:
         """Is the place just found one already in the map? Odometry (a Mahalanobis
         gate on position), depth, structure (the same openings) and geometry (its turn of
         sonar registers onto the stored one) must all agree, for exactly one place of the
@@ -632,21 +654,27 @@ class Agent:
             m2 = self._mahalanobis2_xy(n.xyz[:2], n.covariance_xy_yaw, cfg.place_sigma_m)
             if m2 > gate or abs(float(n.xyz[2] - arrival.xyz[2])) > cfg.depth_gate_m:
                 continue
+            # slide images along the tunnel just followed that matched landmarks of a
+            # tunnel ending here: the place is expected, so one opening more or less
+            # (seen from a slightly different spot) and a looser registration will do
+            support = sum((evidence or {}).get(e.id, 0) for e in self.map.incident(n.id))
+            supported = support >= cfg.min_support
             heads = arrival.headings_rad
-            if len(n.branches) != len(heads) or not all(
-                n.branch_towards(h, tol) is not None for h in heads
-            ):
+            if not _same_openings(n.branches, heads, tol, 1 if supported else 0):
+                self.counts["loop_candidates_rejected_structure"] += 1
                 continue
             reg = self._register_to(n.id, arrival)
+            max_rms = cfg.max_rms_supported_m if supported else cfg.max_rms_m
+            min_in = cfg.min_inliers_supported if supported else cfg.min_inliers
             if (
                 isinstance(reg, NoRegistration)
                 or not reg.converged
-                or reg.rms_m > cfg.max_rms_m
-                or reg.inlier_fraction < cfg.min_inliers
+                or reg.rms_m > max_rms
+                or reg.inlier_fraction < min_in
             ):
                 self.counts["loop_candidates_rejected_registration"] += 1
                 continue
-            cands.append((n.id, m2, reg))
+            cands.append((n.id, m2, reg, support))
         if not cands:
             return None
         if len(cands) > 1:
@@ -664,7 +692,7 @@ class Agent:
                 f"junction {new} resembles {len(cands)} places: ambiguous",
             )
             return None
-        old, m2, reg = cands[0]
+        old, m2, reg, support = cands[0]
         n = self.map.nodes[old]
         assert n.scan_pose is not None
         z = compose(n.scan_pose, reg.pose)
@@ -681,7 +709,7 @@ class Agent:
             float(reg.inlier_fraction),
             (float(correction[0]), float(correction[1]), float(correction[2])),
             len(cands),
-            {"pose_fix": str(outcome), "branches": len(n.branches)},
+            {"pose_fix": str(outcome), "branches": len(n.branches), "slide_image_matches": support},
         )
         self.map.merge(old, new, closure)
         self.counts["loop_closures"] += 1
@@ -690,11 +718,14 @@ class Agent:
             "loop_closure",
             f"{self.map.nodes[old].kind.replace('_', ' ')} {new} is place {old}:"
             f" m2 {m2:.1f}, scan rms {reg.rms_m:.2f} m,"
-            f" correction {math.hypot(correction[0], correction[1]):.2f} m",
+            f" correction {math.hypot(correction[0], correction[1]):.2f} m,"
+            f" {support} slide-image match(es) on its tunnels",
             kept=old,
             merged=new,
             mahalanobis2=m2,
             rms_m=float(reg.rms_m),
+            inlier_fraction=float(reg.inlier_fraction),
+            slide_image_matches=support,
             pose_fix=str(outcome),
         )
         return old

@@ -213,3 +213,31 @@ def test_a_junction_missed_on_a_known_tunnel_splits_it() -> None:
     assert ends == sorted([tuple(sorted((t, at))), tuple(sorted((at, j)))])
     assert m.route_length(at, t) == pytest.approx(20.0, abs=1.0)
     assert len(m.nodes[at].unexplored()) == 2  # the two openings never followed
+
+
+def test_slide_image_evidence_lets_a_place_seen_with_an_opening_less_close() -> None:
+    tee = [0.0, math.pi / 2, math.pi]  # the survey missed the opening to the south
+    pose = np.array([0.3, 0.0, 0.0])
+    walls = cross_walls(0.0, 0.0)
+    for evidence, closes in (({}, False), ({0: 3}, True)):
+        agent = make_agent()
+        j = agent.map.add_place(
+            "junction",
+            np.array([0.0, 0, -30]),
+            np.diag([0.2, 0.2, 0.01]),
+            0,
+            CROSS,
+            scan_points=body(walls, np.zeros(3)),
+            scan_pose=np.zeros(3),
+        )
+        d = agent.map.add_place(
+            "dead_end", np.array([0.0, 30, -30]), np.diag([0.2, 0.2, 0.01]), 0, [-math.pi / 2]
+        )
+        e = agent.map.connect(j, 1, d, 0, np.array([[0.0, 0.0], [0.0, 30.0]]))
+        assert e == 0
+        # slide images along the way that matched the tunnel from that junction (or not)
+        agent.traversal = Traversal(j, 3, None, None, evidence=dict(evidence))
+        at = agent._new_place(arrival(walls, pose, tee, math.pi), agent.traversal)
+        assert (at == j) is closes
+        if closes:
+            assert agent.map.loop_closures[-1].evidence["slide_image_matches"] == 3
