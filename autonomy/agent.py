@@ -491,6 +491,10 @@ class Agent:
         self.counts["arrivals"] += 1
         self.counts["junctions" if arrival.kind == "junction" else "dead_ends"] += 1
         self.counts["bends"] = self.pilot.bends
+        home = self._at_tether(arrival)
+        if home is not None:
+            self.traversal = None
+            return home
         if trav.expect is not None:
             node = trav.expect
             n = self.map.nodes.get(node)
@@ -541,6 +545,28 @@ class Agent:
             self.traversal = None
             return node
         return self._new_place(arrival, trav)
+
+    def _at_tether(self, arrival: Arrival) -> int | None:
+        """A dead end found within a few metres of the tether whose survey registers
+        onto the one taken there before undocking is the tether, whatever the map said
+        was at the end of this tunnel (the way home is then over)."""
+        tether = self.map.tether()
+        if tether is None or arrival.kind != "dead_end":
+            return None
+        t = self.map.nodes[tether]
+        if float(np.linalg.norm(arrival.xyz[:2] - t.xyz[:2])) > 6.0:
+            return None
+        trav = self.traversal
+        if trav is not None and trav.expect == tether:
+            return None  # the ordinary way: relocalised as expected
+        if trav is not None and trav.edge is None and trav.from_branch is not None:
+            return None  # a new tunnel: it goes on the map (and is recognised there)
+        reg = self._register_to(tether, arrival)
+        if isinstance(reg, NoRegistration) or not reg.converged or reg.inlier_fraction < 0.6:
+            return None
+        self._relocalise_at(tether, arrival)
+        self.log(arrival.stamp_ns, "home", "the dead end found is the tether")
+        return tether
 
     def _split_edge(self, trav: Traversal, arrival: Arrival) -> int | None:
         """A junction part-way along a known tunnel (missed when the tunnel was first
