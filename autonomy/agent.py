@@ -505,14 +505,22 @@ class Agent:
                 split = self._split_edge(trav, arrival)
                 if split is not None:
                     return split
-            if expected_kind != arrival.kind:
+            far = float(np.linalg.norm(arrival.xyz[:2] - n.xyz[:2])) > 8.0
+            not_it = False
+            if far and expected_kind == arrival.kind:
+                # alike, far from where the map has it, and its survey does not register
+                # onto the stored one: not there yet
+                reg = self._register_to(node, arrival)
+                not_it = isinstance(reg, NoRegistration) or not reg.converged
+            if expected_kind != arrival.kind or not_it:
                 # not the place the map says is at the end of this tunnel: put it on
                 # the map as found (joined to where the tunnel began), do not trust it
                 self.counts["unexpected_places"] += 1
                 self.log(
                     arrival.stamp_ns,
                     "unexpected_place",
-                    f"expected a {expected_kind} at place {node}, found a {arrival.kind}",
+                    f"expected a {expected_kind} at place {node}, found a {arrival.kind}"
+                    + (" that is not it" if not_it else ""),
                 )
                 if trav.edge is not None:
                     edge = self.map.edges.get(trav.edge)
