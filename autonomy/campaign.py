@@ -111,9 +111,7 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         "docked_fraction": docked / n,
         "false_loop_closures": false_lc,
         "true_loop_closures": true_lc,
-        "explored_fraction_median": explored[n // 2]
-        if n % 2
-        else 0.5 * (explored[n // 2 - 1] + explored[n // 2]),
+        "explored_fraction_mean": sum(explored) / n,
         "explored_fraction_min": explored[0],
         "map_match_fraction": matched / n,
         "realtime_factor_min": min(rtf),
@@ -123,8 +121,8 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     met = {
         "docked_fraction": figures["docked_fraction"] >= TARGETS["docked_fraction"],
         "false_loop_closures": false_lc == 0,
-        "explored_fraction_median": figures["explored_fraction_median"]
-        >= TARGETS["explored_fraction_median"],
+        "explored_fraction_mean": figures["explored_fraction_mean"]
+        >= TARGETS["explored_fraction_mean"],
         "map_match_fraction": figures["map_match_fraction"] >= TARGETS["map_match_fraction"],
         "realtime_factor_min": figures["realtime_factor_min"] >= TARGETS["realtime_factor_min"],
     }

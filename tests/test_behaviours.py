@@ -146,3 +146,36 @@ def test_the_tree_prints_and_renders(name: str, tmp_path: Path) -> None:
     dot, png = render_tree(mission, tmp_path)
     assert "digraph" in dot.read_text()
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_campaign_summary_and_table() -> None:
+    from autonomy.campaign import format_table, parse_seeds, summarise
+
+    assert parse_seeds("100-102,7") == [7, 100, 101, 102]
+    runs = [
+        {
+            "seed": s,
+            "world": "w",
+            "outcome": "docked" if s else "lost",
+            "docked": bool(s),
+            "final_distance_to_tether_m": 0.1 if s else 50.0,
+            "explored_fraction": 0.95 if s else 0.5,
+            "loop_closures_true": 1,
+            "loop_closures_false": 0,
+            "map_matches_ground_truth": bool(s),
+            "sim_time_s": 1000.0,
+            "realtime_factor": 25.0,
+            "guard_reason": None if s else "time",
+        }
+        for s in range(4)
+    ]
+    body = summarise(runs)
+    f = body["figures"]
+    assert f["docked_fraction"] == 0.75
+    assert f["explored_fraction_mean"] == pytest.approx((3 * 0.95 + 0.5) / 4)
+    assert f["outcomes"] == {"docked": 3, "lost": 1}
+    assert body["met"]["docked_fraction"] is False
+    assert body["met"]["false_loop_closures"] is True
+    table = format_table(body)
+    assert "docked 75%" in table
+    assert "MISSED" in table
