@@ -601,15 +601,7 @@ class Agent:
         a, b = trav.from_node, trav.expect
         ba, bb = edge.branch_at(a), edge.branch_at(b)
         del self.map.edges[edge.id]
-        nid = self.map.add_place(
-            "junction",
-            arrival.xyz,
-            arrival.covariance_xy_yaw,
-            arrival.stamp_ns,
-            arrival.headings_rad,
-            scan_points=arrival.scan_points,
-            scan_pose=arrival.scan_pose,
-        )
+        nid = self._place_of(arrival)
         back = self.map.ensure_branch(nid, arrival.arrived_heading_rad)
         ahead = self.map.ensure_branch(nid, straight[0])
         first = np.vstack([path[: k + 1], pos[None, :]])
@@ -630,8 +622,9 @@ class Agent:
             self.plan = []  # replanned from the new junction
         return nid
 
-    def _new_place(self, arrival: Arrival, trav: Traversal) -> int:
-        nid = self.map.add_place(
+    def _place_of(self, arrival: Arrival) -> int:
+        """A new place on the map, as the survey found it."""
+        return self.map.add_place(
             arrival.kind,
             arrival.xyz,
             arrival.covariance_xy_yaw,
@@ -640,6 +633,9 @@ class Agent:
             scan_points=arrival.scan_points,
             scan_pose=arrival.scan_pose,
         )
+
+    def _new_place(self, arrival: Arrival, trav: Traversal) -> int:
+        nid = self._place_of(arrival)
         bi = self.map.ensure_branch(nid, arrival.arrived_heading_rad)
         if trav.from_branch is not None:
             self.map.connect(
