@@ -55,6 +55,10 @@ FloatArray = NDArray[np.float64]
 Status = Literal["running", "success", "failure"]
 
 NS = 1_000_000_000
+# Pushing on along a known tunnel that looked closed: for this far, the vehicle keeps
+# this share of its usual clearance (it came through here, so there is a way).
+SQUEEZE_M = 15.0
+SQUEEZE_FACTOR = 0.5
 
 
 @dataclass
@@ -185,6 +189,7 @@ class Agent:
         self._scan_done = False
         self._radial_pending: list[RadialSonarScan] = []
         self._crumbs: list[FloatArray] = []  # the estimated track, a point a metre
+        self._squeeze_from: FloatArray | None = None  # pushing through a narrow spot
         self._retrace: list[FloatArray] | None = None
         self._landmark_by_descriptor: dict[int, int] = {}
 
@@ -397,7 +402,13 @@ class Agent:
         x = nav.x.reshape(-1)
         pose = (float(x[X]), float(x[Y]), float(x[YAW]))
         pts = self.sonar.points_body(pose)
-        pic = picture(pts, pose[2], self.control.config, self.max_range_m)
+        clearance = self.control.config.clearance_m
+        if self._squeeze_from is not None:
+            if float(np.linalg.norm(np.array(pose[:2]) - self._squeeze_from)) < SQUEEZE_M:
+                clearance *= SQUEEZE_FACTOR  # through a narrow spot on a known tunnel
+            else:
+                self._squeeze_from = None
+        pic = picture(pts, pose[2], self.control.config, self.max_range_m, clearance)
         cov = nav.P[np.ix_([X, Y, YAW], [X, Y, YAW])].copy()
         return Sense(self.stamp_ns, x.copy(), cov, pic, pts)
 
@@ -505,7 +516,15 @@ class Agent:
                 split = self._split_edge(trav, arrival)
                 if split is not None:
                     return split
-            far = float(np.linalg.norm(arrival.xyz[:2] - n.xyz[:2])) > 8.0
+            gap = float(np.linalg.norm(arrival.xyz[:2] - n.xyz[:2]))
+            if expected_kind != arrival.kind and gap < 5.0:
+                # a few metres short of the place expected, where the survey saw it
+                # differently (the middle of a wide junction is not where it stopped):
+                # it is that place if its survey registers onto the stored one
+                reg = self._register_to(node, arrival)
+                if not isinstance(reg, NoRegistration) and reg.converged:
+                    expected_kind = arrival.kind
+            far = gap > 8.0
             not_it = False
             if far and expected_kind == arrival.kind:
                 # alike, far from where the map has it, and its survey does not register
@@ -536,6 +555,7 @@ class Agent:
                             # mistake (rubble, a stall), not the tunnel's: push on along
                             # it, still expecting the place at its end.
                             pos, _ = self._pose_now()
+                            self._squeeze_from = pos[:2].copy()
                             self.pilot.take(
                                 wrap(arrival.arrived_heading_rad + math.pi), pos[:2], quiet_m=3.0
                             )

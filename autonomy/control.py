@@ -95,10 +95,16 @@ class Picture:
 
 
 def picture(
-    points_body: FloatArray, yaw: float, config: ControlConfig, max_range_m: float
+    points_body: FloatArray,
+    yaw: float,
+    config: ControlConfig,
+    max_range_m: float,
+    clearance_m: float | None = None,
 ) -> Picture:
+    """The sonar picture with the configured clearance (or ``clearance_m``)."""
     h = profile_headings(config.profile_step_deg)
-    free = free_ranges(points_body, h, config.clearance_m, max_range_m)
+    clearance = config.clearance_m if clearance_m is None else clearance_m
+    free = free_ranges(points_body, h, clearance, max_range_m)
     ops = find_openings(h, free, config.open_range_m)
     world = [
         Opening(wrap(o.heading_rad + yaw), o.half_width_rad, o.min_free_m, o.max_free_m)
