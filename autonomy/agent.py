@@ -186,7 +186,6 @@ class Agent:
         self._dock_attempts = 0
         self._dock_deadline = 0
         self._settle_from: int | None = None
-        self._scan_done = False
         self._radial_pending: list[RadialSonarScan] = []
         self._crumbs: list[FloatArray] = []  # the estimated track, a point a metre
         self._squeeze_from: FloatArray | None = None  # pushing through a narrow spot
@@ -202,9 +201,7 @@ class Agent:
         name = type(msg).__name__
         if not isinstance(msg, ThrusterCommand | CollisionEvent):
             self.last_seen[name] = stamp
-        scan = nav.handle(msg)
-        if scan is not None:
-            self._scan_done = True
+        nav.handle(msg)
         if isinstance(msg, HorizontalSonarBeam) and nav.nav.stamp_ns is not None:
             p = nav.nav.pose()
             self.sonar.add_beam(msg, (p.x, p.y, p.yaw))
@@ -386,14 +383,7 @@ class Agent:
         R[:2, :2] += 1.5**2 * np.eye(2)  # a slide image places the vehicle to about a metre along
         R[2, 2] = 1e4  # position only: yaw is left to the filter
         outcome = nav.update_pose([node.xyz[0], node.xyz[1], p.yaw], R)
-        self.counts["relocalisations" if outcome == "accepted" else "relocalisations_rejected"] += 1
-        self.log(
-            image.stamp_ns,
-            "relocalised",
-            f"landmark {lm} (KL {dist:.2f}): {outcome}",
-            landmark=lm,
-            outcome=str(outcome),
-        )
+        self._record_fix(image.stamp_ns, outcome, f"landmark {lm} (KL {dist:.2f})", landmark=lm)
 
     # -- the control tick ----------------------------------------------------------
 
@@ -793,15 +783,13 @@ class Agent:
         outcome = self.navigator.nav.update_pose(
             z, self._fix_covariance(n.covariance_xy_yaw, reg.covariance)
         )
-        self.counts["relocalisations" if outcome == "accepted" else "relocalisations_rejected"] += 1
-        self.log(
-            arrival.stamp_ns,
-            "relocalised",
-            f"at place {node}: {outcome}",
-            node=node,
-            outcome=str(outcome),
-        )
+        self._record_fix(arrival.stamp_ns, outcome, f"at place {node}", node=node)
         return reg
+
+    def _record_fix(self, stamp_ns: int, outcome: object, where: str, **data: Any) -> None:
+        """Count and log what became of a relocalisation's pose fix."""
+        self.counts["relocalisations" if outcome == "accepted" else "relocalisations_rejected"] += 1
+        self.log(stamp_ns, "relocalised", f"{where}: {outcome}", outcome=str(outcome), **data)
 
     def _fix_covariance(self, stored: FloatArray, measured: FloatArray) -> FloatArray:
         """Covariance of a pose fix at a stored place: the place's own (when it was

@@ -370,7 +370,3 @@ class Pilot:
         )
         self.state = "idle"
         return Hold()
-
-
-def goto(x: float, y: float, speed: float = 0.15, heading: float | None = None) -> GoTo:
-    return GoTo(x, y, speed, heading)

@@ -44,6 +44,7 @@ from autonomy.scoring import (
 from hil.errors import HilError
 from hil.log.mcap_log import McapRecorder
 from hil.messages import GroundTruth, HorizontalSonarBeam, Message, RadialSonarScan
+from hil.pose_history import euler_from_q_wxyz
 from hil.simulator import Simulator, default_start
 from hil.world.grid_world import GridWorld
 from hil.world.spec import build_world
@@ -152,8 +153,6 @@ class _Truth:
     def add(self, gt: GroundTruth) -> None:
         if self.stamps and gt.stamp_ns - self.stamps[-1] < 100_000_000:
             return
-        from hil.pose_history import euler_from_q_wxyz
-
         self.stamps.append(int(gt.stamp_ns))
         self.xyz.append(np.asarray(gt.position_world, dtype=np.float64).copy())
         self.yaw.append(euler_from_q_wxyz(gt.q_wxyz)[2])

@@ -15,9 +15,12 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from minefish import __version__
+
+if TYPE_CHECKING:
+    from autonomy.mission import LoadedMission
 from minefish.errors import InvalidInputError, MinefishError
 from minefish.progress import Progress
 
@@ -424,7 +427,8 @@ def _cmd_eval_navigation(args: argparse.Namespace, progress: Progress) -> int:
     return 0
 
 
-def _mission(path: Path | None) -> Any:
+def _mission(path: Path | None) -> LoadedMission:
+    """The mission file given, or the built-in default one."""
     from autonomy.mission import default_mission_path, load_mission
 
     return load_mission(path if path is not None else default_mission_path())
