@@ -161,6 +161,8 @@ class Agent:
         self.explore_started_ns: int | None = None
         self.explore_start_m = 0.0
         self.docked = False
+        self.operator_return: str | None = None  # a return asked for by the operator
+        self.waiting_for_start = False  # hold at the tether until start() is called
         self.counts: dict[str, int] = {
             "arrivals": 0,
             "junctions": 0,
@@ -433,7 +435,22 @@ class Agent:
         self.pilot.survey_here(self.stamp_ns)
         self.pilot.axis = float(self.navigator.nav.x.reshape(-1)[YAW])
 
+    def request_return(self, reason: str) -> None:
+        """The operator (ground station) asks the vehicle to return to its tether and dock."""
+        if self.operator_return is None:
+            self.operator_return = reason
+            self.log(self.stamp_ns, "operator", f"return requested: {reason}")
+
+    def start(self) -> None:
+        """The operator starts a mission that was told to wait for it."""
+        if self.waiting_for_start:
+            self.waiting_for_start = False
+            self.log(self.stamp_ns, "operator", "mission started")
+
     def undock_step(self, distance_m: float) -> Status:
+        if self.waiting_for_start:
+            self.goal = Hold()
+            return "running"
         if self.map.tether() is None:
             self.drive()
             arrival = self.pilot.arrival
@@ -1088,6 +1105,8 @@ class Agent:
         """Why the vehicle must head home now (None: it need not)."""
         lim = self.limits
         now = self.stamp_ns
+        if self.operator_return is not None:
+            return f"operator: {self.operator_return}"
         for sensor in ("ImuSample", "DepthSample", "HorizontalSonarBeam"):
             seen = self.last_seen.get(sensor)
             if seen is not None and (now - seen) / NS > lim.sensor_timeout_s:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ from autonomy.scoring import (
     reachable_length_m,
 )
 from hil.errors import HilError
+from hil.link import InProcessLink, VehicleLink
 from hil.log.mcap_log import McapRecorder
 from hil.messages import GroundTruth, HorizontalSonarBeam, Message, RadialSonarScan
 from hil.pose_history import euler_from_q_wxyz
@@ -136,9 +138,10 @@ class MissionSummary:
 
 
 class _Truth:
-    """Ground truth kept aside for scoring (10 Hz)."""
+    """Ground truth kept aside for scoring (10 Hz), and the last sample."""
 
     def __init__(self) -> None:
+        self.last: GroundTruth | None = None
         self.stamps: list[int] = []
         self.xyz: list[FloatArray] = []
         self.yaw: list[float] = []
@@ -151,6 +154,7 @@ class _Truth:
         return np.asarray(self.estimated, dtype=np.float64).reshape(-1, 2)
 
     def add(self, gt: GroundTruth) -> None:
+        self.last = gt
         if self.stamps and gt.stamp_ns - self.stamps[-1] < 100_000_000:
             return
         self.stamps.append(int(gt.stamp_ns))
@@ -166,14 +170,26 @@ class _Truth:
         return np.asarray(self.xyz).reshape(-1, 3)
 
 
+Observer = Callable[[int, Agent, Any], None]
+"""Called once per control period after the tree ticked: ``(now_ns, agent, tree)``."""
+
+
 def run_mission(
     loaded: LoadedMission,
     out: Path,
     *,
     world: GridWorld | None = None,
     progress: ProgressSink = NULL_PROGRESS,
+    link: VehicleLink | None = None,
+    observers: Sequence[Observer] = (),
+    extra_metadata: dict[str, dict[str, str]] | None = None,
 ) -> MissionSummary:
-    """Run ``loaded`` (its seed is the run's) and write ``out``; returns the summary."""
+    """Run ``loaded`` (its seed is the run's) and write ``out``; returns the summary.
+
+    ``link`` is the vehicle (default: the simulator in this process, built from the
+    mission's world and seed); it is closed when the run ends. ``observers`` see every
+    control period (the ground-station link is one).
+    """
     wall0 = time.perf_counter()  # for the summary's wall_time_s only; the stack runs on sim time
     m = loaded.mission
     try:
@@ -181,7 +197,8 @@ def run_mission(
     except OSError as exc:
         raise HilError(f"{out}: cannot create the output directory ({exc.strerror})") from exc
     world = world or build_world(loaded.world_spec, loaded.world_base_dir)
-    sim = Simulator(world, loaded.simulator, m.seed)
+    if link is None:
+        link = InProcessLink(Simulator(world, loaded.simulator, m.seed))
     start = default_start(world)
     agent = Agent(loaded, loaded.simulator, (start.x, start.y, start.z, start.yaw))
     tree = build_tree(m, agent)
@@ -190,7 +207,8 @@ def run_mission(
     closures_true = closures_false = 0
     limit_ns = round(m.limits.duration_s * NS)
     logging_on = m.logging.mcap
-    rec = McapRecorder(out / "log.mcap", metadata=_metadata(loaded, world)) if logging_on else None
+    metadata = {**_metadata(loaded, world), **(extra_metadata or {})}
+    rec = McapRecorder(out / "log.mcap", metadata=metadata) if logging_on else None
     seen_events = 0
     map_version: tuple[int, int, int] = (-1, -1, -1)
     last_tip = ""
@@ -203,9 +221,9 @@ def run_mission(
         if rec is not None:
             rec.__enter__()
             _write_world(rec, world)
-        while sim.clock.now_ns < limit_ns:
+        while link.now_ns < limit_ns:
             command = agent.command()
-            messages: list[Message] = [command, *sim.step(command)]
+            messages: list[Message] = [command, *link.step(command)]
             for msg in messages:
                 if isinstance(msg, GroundTruth):
                     truth.add(msg)
@@ -215,7 +233,9 @@ def run_mission(
                     rec.write(msg)
             tree.tick()
             status = tree.root.status
-            now = sim.clock.now_ns
+            now = link.now_ns
+            for observe in observers:
+                observe(now, agent, tree)
             # scoring: attribute each new place to the true node where it was found
             for ev in agent.events[seen_events:]:
                 if ev.kind == "place":
@@ -276,11 +296,21 @@ def run_mission(
     except OSError as exc:
         raise HilError(f"{out}: cannot write the log ({exc.strerror})") from exc
     finally:
+        link.close()
         if rec is not None:
             rec.__exit__(None, None, None)
         progress.done()
     summary = _summarise(
-        loaded, world, sim, agent, truth, truth_of, closures_true, closures_false, status, wall0
+        loaded,
+        world,
+        link.now_ns,
+        agent,
+        truth,
+        truth_of,
+        closures_true,
+        closures_false,
+        status,
+        wall0,
     )
     body = summary.as_dict()
     (out / "summary.json").write_text(
@@ -403,7 +433,7 @@ def _dock_tolerance(agent: Agent) -> float:
 def _summarise(
     loaded: LoadedMission,
     world: GridWorld,
-    sim: Simulator,
+    now_ns: int,
     agent: Agent,
     truth: _Truth,
     truth_of: dict[int, str],
@@ -412,9 +442,12 @@ def _summarise(
     status: py_trees.common.Status,
     wall0: float,
 ) -> MissionSummary:
-    state = sim.vehicle.state
+    if truth.last is None:
+        raise HilError("the vehicle sent no ground truth: the run cannot be scored")
+    final_xyz = np.asarray(truth.last.position_world, dtype=np.float64)
+    sim_s = now_ns / NS
     tether = np.asarray(world.tether_world)
-    final_dist = float(np.linalg.norm(state.position - tether))
+    final_dist = float(np.linalg.norm(final_xyz - tether))
     timed_out = status == py_trees.common.Status.RUNNING
     outcome = _outcome(agent, final_dist, status, timed_out)
     track = truth.track()
@@ -422,7 +455,7 @@ def _summarise(
     total = reachable_length_m(world.graph)
     matches, detail = map_matches_ground_truth(agent.map, truth_of, world.graph, track)
     x = agent.navigator.nav.x.reshape(-1)
-    err = float(np.linalg.norm(np.array([x[X], x[Y]]) - state.position[:2]))
+    err = float(np.linalg.norm(np.array([x[X], x[Y]]) - final_xyz[:2]))
     wall = time.perf_counter() - wall0
     bb = py_trees.blackboard.Blackboard.storage
     reason = bb.get("/mission/guard_reason")
@@ -438,14 +471,14 @@ def _summarise(
         loop_closures_false=closures_false,
         map_matches_ground_truth=matches,
         map_match_detail=detail,
-        sim_time_s=round(sim.clock.now_s, 1),
+        sim_time_s=round(sim_s, 1),
         wall_time_s=round(wall, 1),
-        realtime_factor=round(sim.clock.now_s / wall, 1) if wall > 0 else 0.0,
+        realtime_factor=round(sim_s / wall, 1) if wall > 0 else 0.0,
         seed=loaded.mission.seed,
         world=world.name,
         guard_reason=reason if isinstance(reason, str) else None,
         collisions=agent.collisions,
-        distance_travelled_m=round(float(state.path_m), 1),
+        distance_travelled_m=round(float(truth.last.path_m), 1),
         places=len(agent.map.places()),
         final_position_error_m=round(err, 3),
         energy_used_wh=round(agent.energy_used_wh, 2),
