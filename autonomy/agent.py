@@ -59,6 +59,16 @@ NS = 1_000_000_000
 # this share of its usual clearance (it came through here, so there is a way).
 SQUEEZE_M = 15.0
 SQUEEZE_FACTOR = 0.5
+# Initial guesses for finding the tether with the sonar: the estimate, and moved along
+# and across the vehicle's heading and turned (after a long mission the estimate can
+# be metres and degrees off; the docking survey is registered once per attempt).
+DOCK_SHIFTS = tuple(
+    (along, across, dyaw)
+    for dyaw in (0.0, -0.2, 0.2)
+    for along in (0.0, -1.5, 1.5, -3.0, 3.0, -4.5, 4.5)
+    for across in (0.0, -1.5, 1.5, -3.0, 3.0)
+)
+HEIGHT_WINDOW = 150  # radial scans (a turn in 2 s): the last ~5 min of tunnel followed
 
 
 @dataclass
@@ -189,6 +199,7 @@ class Agent:
         self._dock_deadline = 0
         self._settle_from: int | None = None
         self._radial_pending: list[RadialSonarScan] = []
+        self._heights: list[float] = []  # passage heights of the latest radial scans
         self._crumbs: list[FloatArray] = []  # the estimated track, a point a metre
         self._squeeze_from: FloatArray | None = None  # pushing through a narrow spot
         self._retrace: list[FloatArray] | None = None
@@ -267,7 +278,19 @@ class Agent:
         if len(up) < 2 or len(down) < 2:
             return
         z = float(self.navigator.nav.x.reshape(-1)[Z])
-        mid = z + 0.5 * (float(np.median(up)) - float(np.median(down)))
+        above, below = float(np.median(up)), float(np.median(down))
+        height = above + below
+        # Height above the floor: half the passage's, but no more than half the height
+        # the tunnels have had lately. In a stope or a chamber, the middle is above the
+        # drifts' roofs and the horizontal sonar would not see the drifts leave it.
+        # Heights are learnt only while following a tunnel (a chamber is where the
+        # vehicle stops and turns round: there they would teach it the chamber's).
+        if self.pilot.state == "following" or not self._heights:
+            self._heights.append(height)
+            if len(self._heights) > HEIGHT_WINDOW:
+                del self._heights[0]
+        typical = float(np.percentile(self._heights, 40))
+        mid = (z - below) + 0.5 * min(height, typical)
         target = -mid
         limit = self.limits.max_depth_m
         if limit is not None:
@@ -395,7 +418,9 @@ class Agent:
         pose = (float(x[X]), float(x[Y]), float(x[YAW]))
         pts = self.sonar.points_body(pose)
         clearance = self.control.config.clearance_m
-        if self._squeeze_from is not None:
+        if self.pilot.squeeze_requested and self.pilot.guided:
+            clearance *= SQUEEZE_FACTOR  # something in the way on a known tunnel
+        elif self._squeeze_from is not None:
             if float(np.linalg.norm(np.array(pose[:2]) - self._squeeze_from)) < SQUEEZE_M:
                 clearance *= SQUEEZE_FACTOR  # through a narrow spot on a known tunnel
             else:
@@ -500,7 +525,28 @@ class Agent:
             if edge is None
             else min(self.pilot.config.leave_m, 0.5 * self.map.edges[edge].length_m)
         )
-        self.pilot.take(n.branches[branch].heading_rad, pos[:2], quiet_m=quiet)
+        guide = None if edge is None else self._guide(edge, node, n.branches[branch].heading_rad)
+        self.pilot.take(n.branches[branch].heading_rad, pos[:2], quiet_m=quiet, guide=guide)
+
+    def _guide(
+        self, edge_id: int, from_node: int, heading_rad: float, xy: FloatArray | None = None
+    ) -> FloatArray | None:
+        """A known tunnel's stored path, from ``from_node`` (leaving along ``heading_rad``;
+        a loop onto itself has two ways), cut to start nearest ``xy`` if given."""
+        edge = self.map.edges.get(edge_id)
+        if edge is None or len(edge.path_xy) < 2:
+            return None
+        if edge.a != edge.b:
+            path = edge.path_xy if edge.a == from_node else edge.path_xy[::-1]
+        else:
+            fwd = abs(wrap(edge.heading_a_rad - heading_rad))
+            back = abs(wrap(edge.heading_b_rad - heading_rad))
+            path = edge.path_xy if fwd <= back else edge.path_xy[::-1]
+        if xy is not None:
+            k = int(np.argmin(np.linalg.norm(path - xy[:2], axis=1)))
+            path = path[k:]
+        out: FloatArray = np.asarray(path, dtype=np.float64).copy()
+        return out if len(out) >= 2 else None
 
     def _arrive(self, arrival: Arrival) -> int:
         """Put an arrival into the map; returns the place the vehicle is now at."""
@@ -563,9 +609,9 @@ class Agent:
                             # it, still expecting the place at its end.
                             pos, _ = self._pose_now()
                             self._squeeze_from = pos[:2].copy()
-                            self.pilot.take(
-                                wrap(arrival.arrived_heading_rad + math.pi), pos[:2], quiet_m=3.0
-                            )
+                            on = wrap(arrival.arrived_heading_rad + math.pi)
+                            guide = self._guide(edge.id, trav.from_node, on, pos[:2])
+                            self.pilot.take(on, pos[:2], quiet_m=3.0, guide=guide)
                             self.log(
                                 arrival.stamp_ns, "push_on", f"pushing on along tunnel {edge.id}"
                             )
@@ -681,7 +727,16 @@ class Agent:
         kept = self._recognise(nid, arrival, evidence)
         return nid if kept is None else kept
 
-    def _register_to(self, node: int, arrival: Arrival) -> Any:
+    def _register_to(
+        self,
+        node: int,
+        arrival: Arrival,
+        shifts: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),),
+    ) -> Any:
+        """Register the arrival's survey onto the place's stored one, the initial guess
+        from the estimate, also moved by each of ``shifts`` (along and across the
+        vehicle's heading [m], yaw [rad]); the best converged registration (most
+        inliers, then least rms)."""
         n = self.map.nodes[node]
         if (
             n.scan_points is None
@@ -690,8 +745,27 @@ class Agent:
             or len(arrival.scan_points) < 20
         ):
             return NoRegistration("too_few_points")
-        guess = relative_pose(n.scan_pose, arrival.scan_pose)
-        return register_points(arrival.scan_points, n.scan_points, guess)
+        best: Any = None
+        for along, across, dyaw in shifts:
+            pose = arrival.scan_pose.copy()
+            c, s_ = math.cos(float(pose[2])), math.sin(float(pose[2]))
+            pose[0] += along * c - across * s_
+            pose[1] += along * s_ + across * c
+            pose[2] = wrap(float(pose[2]) + dyaw)
+            reg = register_points(
+                arrival.scan_points, n.scan_points, relative_pose(n.scan_pose, pose)
+            )
+            if best is None or (
+                not isinstance(reg, NoRegistration)
+                and reg.converged
+                and (
+                    isinstance(best, NoRegistration)
+                    or not best.converged
+                    or (reg.inlier_fraction, -reg.rms_m) > (best.inlier_fraction, -best.rms_m)
+                )
+            ):
+                best = reg
+        return best
 
     def _recognise(
         self, new: int, arrival: Arrival, evidence: dict[int, int] | None = None
@@ -787,10 +861,15 @@ class Agent:
         )
         return old
 
-    def _relocalise_at(self, node: int, arrival: Arrival) -> Any:
+    def _relocalise_at(
+        self,
+        node: int,
+        arrival: Arrival,
+        shifts: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),),
+    ) -> Any:
         """Register the survey onto the place's stored one and fix the pose with it;
         returns the registration (or None when it failed)."""
-        reg = self._register_to(node, arrival)
+        reg = self._register_to(node, arrival, shifts)
         n = self.map.nodes[node]
         if isinstance(reg, NoRegistration) or not reg.converged or reg.inlier_fraction < 0.5:
             self.counts["relocalisations_rejected"] += 1
@@ -1004,22 +1083,28 @@ class Agent:
         while path[-1] != here:
             path.append(int(pred[path[-1]]))
         self._retrace = [crumbs[k].copy() for k in reversed(path)]
-        self.pilot.hold()
+        guide = np.vstack([pos[None, :2], np.array(self._retrace)])
+        v = guide[min(3, len(guide) - 1)] - guide[0]
+        self.pilot.take(math.atan2(float(v[1]), float(v[0])), pos[:2], quiet_m=0.0, guide=guide)
         self.log(self.stamp_ns, "retrace", f"retracing {dist[0]:.0f} m of track to the tether")
         return "running"
 
     def _retrace_step(self, tether_xy: FloatArray) -> Status:
-        assert self._retrace is not None
+        """Along the track (the pilot follows it as a known tunnel's path) until the
+        tether is near or the pilot stops at a place."""
+        self.drive()
         pos, _ = self._pose_now()
-        while len(self._retrace) > 1 and float(np.linalg.norm(self._retrace[0] - pos[:2])) < 3.0:
-            self._retrace.pop(0)
-        if float(np.linalg.norm(pos[:2] - tether_xy)) < 3.0 or not self._retrace:
+        near = float(np.linalg.norm(pos[:2] - tether_xy))
+        stopped = self.pilot.arrival is not None or self.pilot.state in ("idle", "holding")
+        if near < 3.0 or stopped:
+            self.pilot.arrival = None
             self._retrace = None
             self.pilot.hold()
-            self.at_node = self.map.tether()
-            return "success"
-        wp = self._retrace[0]
-        self.goal = GoTo(float(wp[0]), float(wp[1]), 0.45, None)
+            if near < 6.0:
+                self.at_node = self.map.tether()
+                return "success"
+            self.log(self.stamp_ns, "retrace_failed", f"stopped {near:.0f} m from the tether")
+            return "failure"
         return "running"
 
     # -- docking ---------------------------------------------------------------------
@@ -1038,20 +1123,27 @@ class Agent:
         nav = self.navigator.nav
         x = nav.x.reshape(-1)
         if self._dock_phase == "survey":
-            self.pilot.axis = float(x[YAW])
+            if self.pilot.state == "surveying":
+                self.pilot.axis = float(x[YAW])
             self.goal = self.pilot.tick(self.sense())
             arrival = self.pilot.arrival
             if arrival is None:
                 return "running"
             self.pilot.arrival = None
-            reg = self._relocalise_at(tether, arrival)
+            reg = self._relocalise_at(tether, arrival, DOCK_SHIFTS)
             if reg is None:
                 # the sonar does not see the tether's surroundings here: this is not the
                 # tether (or not yet); survey again, then give up
                 self.log(self.stamp_ns, "dock_failed", "the tether was not found with the sonar")
                 if self._dock_attempts >= max_attempts:
                     return "failure"
-                self.begin_dock()
+                self._dock_attempts += 1
+                # The estimate may be metres off: go on along the tunnel the way it came
+                # in (toward the tether, which hangs where the tunnel ends; the map's
+                # tether position is no better than the estimate that failed) and survey
+                # where the pilot stops, close enough for the sonar to find it.
+                here = np.array([float(x[X]), float(x[Y])])
+                self.pilot.take(float(x[YAW]), here, quiet_m=0.0)
                 return "running"
             # The tether point found with the sonar: the survey registered onto the turn
             # taken at the tether before undocking puts the tether at -R'(t) in the

@@ -26,9 +26,16 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from autonomy.control import Follow, Goal, GoTo, Hold, Picture, Turn, nearest_opening
-from perception.openings import Opening, widest_point, wrap
+from perception.openings import (
+    Opening,
+    occlusion_gaps,
+    opening_directions,
+    widest_point,
+    wrap,
+)
 
 FloatArray = NDArray[np.float64]
+MAX_FOLLOW_ONS_HERE = 3  # bends or probes within 3 m of each other before a dead end
 PilotState = Literal[
     "idle", "turning", "following", "centring", "surveying", "recentring", "holding"
 ]
@@ -60,6 +67,14 @@ class PilotConfig(BaseModel):
     axis_tracking: float = Field(0.15, gt=0, le=1)
     turn_done_deg: float = Field(12.0, gt=0)
     path_step_m: float = Field(0.5, gt=0)
+    guide_carrot_m: float = Field(3.0, gt=0, description="look-ahead along a known tunnel")
+    guide_end_m: float = Field(
+        8.0, gt=0, description="places are looked for only this close to a known tunnel's end"
+    )
+    guide_stalls: int = Field(3, ge=1, description="stalls on a known tunnel before giving up")
+    probes: int = Field(
+        2, ge=0, description="looks past a wall's end before a tunnel's end is a dead end"
+    )
 
 
 @dataclass
@@ -115,13 +130,35 @@ class Pilot:
         self._stall_xy: FloatArray | None = None
         self._stall_ns = 0
         self._turn_from_ns: int | None = None
+        # a known tunnel's stored path, followed instead of looking for places on it
+        self._guide: FloatArray | None = None
+        self._guide_s: FloatArray | None = None
+        self._guide_k = 0
+        self.guide_stalls = 0
+        self.squeeze_requested = False  # the agent narrows the clearance when set
+        self._probes_left = self.config.probes
+        self._follow_on_xy: FloatArray | None = None  # where it last followed on from
+        self._follow_ons_here = 0
 
     # -- commands from the behaviours ------------------------------------------------
 
-    def take(self, heading_rad: float, xy: FloatArray, *, quiet_m: float | None = None) -> None:
+    def take(
+        self,
+        heading_rad: float,
+        xy: FloatArray,
+        *,
+        quiet_m: float | None = None,
+        guide: FloatArray | None = None,
+    ) -> None:
         """Leave the current place along ``heading_rad``; look for the next place only
         ``quiet_m`` (default ``leave_m``) from here: less on a known tunnel shorter than
-        that, none when turning back mid-tunnel."""
+        that, none when turning back mid-tunnel.
+
+        ``guide``: the stored path of a known tunnel (world x, y from here to its end).
+        The vehicle then steers along it (the corridor following still centres it and
+        takes it round obstacles) and looks for the place at its end only in the last
+        ``guide_end_m``: rubble, a stope or a stall on the way is not a place. Past the
+        path's end it looks on as on a new tunnel (the map's length may be short)."""
         self.axis = wrap(heading_rad)
         self.state = "turning"
         self.arrival = None
@@ -132,6 +169,45 @@ class Pilot:
         self._stall_xy = None
         self._turn_from_ns = None
         self._side_ticks = self._end_ticks = 0
+        self._probes_left = self.config.probes
+        self._follow_on_xy = None
+        self._follow_ons_here = 0
+        self._set_guide(guide)
+
+    def _set_guide(self, guide: FloatArray | None) -> None:
+        self.guide_stalls = 0
+        self.squeeze_requested = False
+        self._guide_k = 0
+        if guide is None or len(guide) < 2:
+            self._guide = self._guide_s = None
+            return
+        g = np.asarray(guide, dtype=np.float64)[:, :2]
+        seg = np.linalg.norm(np.diff(g, axis=0), axis=1)
+        self._guide = g
+        self._guide_s = np.concatenate([[0.0], np.cumsum(seg)])
+
+    @property
+    def guided(self) -> bool:
+        return self._guide is not None
+
+    def _guide_ahead(self, xy: FloatArray) -> tuple[float, float]:
+        """(heading to the carrot, path length left) on the guide; progress only forward
+        (a tunnel that doubles back must not pull the vehicle back to its start)."""
+        g, s_ = self._guide, self._guide_s
+        assert g is not None
+        assert s_ is not None
+        lo = max(0, self._guide_k - 2)
+        window = np.flatnonzero((s_ >= s_[lo]) & (s_ <= s_[self._guide_k] + 10.0))
+        d = np.linalg.norm(g[window] - xy, axis=1)
+        self._guide_k = max(self._guide_k, int(window[int(np.argmin(d))]))
+        s_here = float(s_[self._guide_k])
+        target = s_here + self.config.guide_carrot_m
+        j = int(np.searchsorted(s_, target))
+        carrot = g[min(j, len(g) - 1)]
+        v = carrot - xy
+        if float(np.hypot(v[0], v[1])) < 0.3:
+            v = g[-1] - g[max(0, len(g) - 2)]
+        return math.atan2(float(v[1]), float(v[0])), float(s_[-1]) - s_here
 
     def hold(self, goal: Goal | None = None) -> None:
         self.state = "holding"
@@ -179,8 +255,33 @@ class Pilot:
                 self._turn_from_ns = None
             else:
                 return Turn(self.axis)
+        if self.state == "following" and self._guide is not None:
+            heading, left = self._guide_ahead(xy)
+            self.axis = heading
+            if left <= 0.5:
+                # the stored path is used up: look on as on a new tunnel
+                self._guide = self._guide_s = None
+                self._quiet_from = None
+                self.squeeze_requested = False
+            elif left > cfg.guide_end_m:
+                if self._stalled(sense.stamp_ns, xy):
+                    # something in the way on a tunnel already passed: squeeze by
+                    self.guide_stalls += 1
+                    self.squeeze_requested = True
+                    self._stall_xy = None
+                    if self.guide_stalls >= cfg.guide_stalls:
+                        self._guide = self._guide_s = None
+                        self._begin_survey(sense.stamp_ns)
+                        return Hold()
+                return Follow(self.axis)
+            else:
+                self._quiet_from = None  # near the end: look for the place
         if self.state == "following":
-            self._track_axis(pic, xy)
+            if self._guide is None:
+                self._track_axis(pic, xy)
+            else:
+                heading, _ = self._guide_ahead(xy)
+                self.axis = heading
             quiet = self._quiet_from
             if quiet is None or float(np.linalg.norm(xy - quiet)) >= self._quiet_m:
                 side = self._side_opening(pic)
@@ -189,6 +290,7 @@ class Pilot:
                     self.state = "centring"
                     self._centring_from = xy.copy()
                     self._lost_ticks = 0
+                    self._stall_xy = None
                     return Follow(self.axis)
             # the way ahead closing in ends the tunnel wherever it happens (a recess
             # beside a junction is a dead end a few metres long)
@@ -227,6 +329,7 @@ class Pilot:
                 abeam
                 or moved >= cfg.centring_max_m
                 or pic.free_along(self.axis) < cfg.dead_end_free_m
+                or self._stalled(sense.stamp_ns, xy)  # no headway: survey from here
             ):
                 self._begin_survey(sense.stamp_ns)
                 self._recentre_pending = True
@@ -332,8 +435,50 @@ class Pilot:
             math.atan2(sum(math.sin(a) for a in g), sum(math.cos(a) for a in g)) for g in groups
         ]
 
+    def _follow_on(self, heading: float, xy: FloatArray, *, count_bend: bool = True) -> Goal:
+        """Turn to ``heading`` and follow on along the same leg."""
+        if count_bend:
+            self.bends += 1
+        if self._follow_on_xy is not None and float(np.linalg.norm(xy - self._follow_on_xy)) < 3.0:
+            self._follow_ons_here += 1
+        else:
+            self._follow_on_xy = xy.copy()
+            self._follow_ons_here = 1
+        self.axis = heading
+        self.state = "turning"
+        self._side_ticks = self._end_ticks = 0
+        self._quiet_from = xy.copy()
+        self._quiet_m = self.config.leave_m
+        self._stall_xy = None
+        return Turn(self.axis)
+
+    def _probe(self, points_body: FloatArray, back_body: float) -> FloatArray | None:
+        """Where to look past a wall's end (body frame), or None."""
+        for mid in occlusion_gaps(points_body):
+            heading = math.atan2(float(mid[1]), float(mid[0]))
+            if abs(wrap(heading - back_body)) < math.radians(60.0):
+                continue  # the way the vehicle came in
+            d = float(np.hypot(mid[0], mid[1]))
+            if d < 1.0:
+                continue
+            out: FloatArray = np.asarray(mid, dtype=np.float64)
+            return out
+        return None
+
     def _classify(self, sense: Sense, xy: FloatArray) -> Goal:
-        headings = self.merged_headings(sense.picture.openings_world)
+        pic = sense.picture
+        directions = opening_directions(
+            pic.headings_body,
+            pic.free_m,
+            [
+                Opening(wrap(o.heading_rad - pic.yaw), o.half_width_rad, o.min_free_m, o.max_free_m)
+                for o in pic.openings_world
+            ],
+            min_separation_rad=math.radians(self.config.merge_deg),
+        )
+        headings = self.merged_headings(
+            [Opening(wrap(d + pic.yaw), 0.0, 0.0, 0.0) for d in directions]
+        )
         back = self._way_back(xy)
         near = [h for h in headings if abs(wrap(h - back)) < math.radians(60.0)]
         if near:
@@ -343,17 +488,24 @@ class Pilot:
             headings.append(back)
         others = [h for h in headings if abs(wrap(h - back)) >= math.radians(self.config.merge_deg)]
         x = sense.x
-        if len(others) == 1 and self._leg is not None:
-            # a bend: follow it on, nothing to report
-            self.bends += 1
-            self.axis = others[0]
-            self.state = "turning"
-            self._side_ticks = self._end_ticks = 0
-            self._quiet_from = xy.copy()
-            self._quiet_m = self.config.leave_m
-            self._stall_xy = None
-            return Turn(self.axis)
+        # Following on from here again and again without getting anywhere (an opening
+        # the vehicle cannot get through): this is where the tunnel ends for it.
+        stuck = self._follow_on_xy is not None and (
+            float(np.linalg.norm(xy - self._follow_on_xy)) < 3.0
+            and self._follow_ons_here >= MAX_FOLLOW_ONS_HERE
+        )
+        if len(others) == 1 and self._leg is not None and not stuck:
+            return self._follow_on(others[0], xy)  # a bend: nothing to report
         kind: Literal["junction", "dead_end"] = "junction" if len(others) >= 2 else "dead_end"
+        if kind == "dead_end" and self._leg is not None and self._probes_left > 0 and not stuck:
+            probe = self._probe(sense.points_body, wrap(back - float(x[3])))
+            if probe is not None:
+                # a wall's end with more wall seen behind it: follow on round it (as at
+                # a bend) before calling this the tunnel's end; if it is one, the way
+                # ahead closes again within a few metres
+                self._probes_left -= 1
+                heading = wrap(float(x[3]) + math.atan2(float(probe[1]), float(probe[0])))
+                return self._follow_on(heading, xy, count_bend=False)
         path = self.leg_path()
         if len(path) == 0 or float(np.linalg.norm(path[-1] - xy)) > 1e-6:
             path = np.vstack([path.reshape(-1, 2), xy[None, :]])

@@ -171,6 +171,79 @@ def find_openings(
     return out
 
 
+def opening_directions(
+    headings_rad: FloatArray,
+    free_m: FloatArray,
+    openings: list[Opening],
+    *,
+    prominence_m: float = 4.0,
+    min_separation_rad: float = math.radians(40.0),
+) -> list[float]:
+    """The directions the openings lead in (headings in the profile's frame).
+
+    An opening is one direction (its centre) unless it holds several ways separated by
+    a dip in free range: from a corner of a chamber, the chamber and a tunnel leaving it
+    are one free sector but two ways. Peaks of the free-range profile inside a sector
+    with at least ``prominence_m`` of dip on both sides, ``min_separation_rad`` apart,
+    are then its directions."""
+    from scipy.signal import find_peaks
+
+    n = len(headings_rad)
+    step = TWO_PI / n
+    # three turns end to end: peaks near +-pi are found whole
+    tiled = np.concatenate([free_m, free_m, free_m])
+    peaks, _ = find_peaks(tiled, prominence=prominence_m, plateau_size=(1, None))
+    peaks = peaks[(peaks >= n) & (peaks < 2 * n)] - n
+    out: list[float] = []
+    for o in openings:
+        inside = [
+            int(k)
+            for k in peaks
+            if abs(wrap(float(headings_rad[k]) - o.heading_rad)) <= o.half_width_rad + 0.5 * step
+        ]
+        chosen: list[int] = []
+        for k in sorted(inside, key=lambda k: -float(free_m[k])):
+            if all(
+                abs(wrap(float(headings_rad[k] - headings_rad[j]))) >= min_separation_rad
+                for j in chosen
+            ):
+                chosen.append(k)
+        if len(chosen) >= 2:
+            out.extend(float(headings_rad[k]) for k in sorted(chosen))
+        else:
+            out.append(o.heading_rad)
+    return out
+
+
+def occlusion_gaps(
+    points_body: FloatArray,
+    *,
+    min_jump_m: float = 2.5,
+    min_width_m: float = 1.5,
+    max_step_rad: float = math.radians(8.0),
+) -> list[FloatArray]:
+    """Where the walls seen from here jump in range: a near wall ends and a far one is
+    seen past it. Space hidden behind the near wall's end may lead on (from a corner of
+    a chamber, a tunnel leaving it is seen edge-on). Returns the gaps' midpoints (body
+    frame), nearest first."""
+    pts = np.asarray(points_body, dtype=np.float64).reshape(-1, 2)
+    if len(pts) < 3:
+        return []
+    bearing = np.arctan2(pts[:, 1], pts[:, 0])
+    order = np.argsort(bearing)
+    p = pts[order]
+    b = bearing[order]
+    r = np.hypot(p[:, 0], p[:, 1])
+    nxt = np.roll(np.arange(len(p)), -1)
+    step = np.abs(np.angle(np.exp(1j * (b[nxt] - b))))
+    jump = np.abs(r[nxt] - r)
+    width = np.linalg.norm(p[nxt] - p, axis=1)
+    hits = np.flatnonzero((step <= max_step_rad) & (jump >= min_jump_m) & (width >= min_width_m))
+    mids = [0.5 * (p[k] + p[nxt[k]]) for k in hits]
+    mids.sort(key=lambda m: float(np.hypot(m[0], m[1])))
+    return mids
+
+
 def profile_headings(step_deg: float = 3.0) -> FloatArray:
     n = round(360.0 / step_deg)
     return np.linspace(-math.pi, math.pi, n, endpoint=False)

@@ -87,3 +87,97 @@ def test_the_pilot_surveys_a_junction_into_three_branches() -> None:
         assert any(abs(g - want) <= 8 for g in got)
     assert any(abs(abs(g) - 180) <= 8 for g in got)
     assert arrival.xyz[0] == pytest.approx(2.0)
+
+
+def _sense_at(world_pts: np.ndarray, x: np.ndarray, stamp_ns: int) -> Sense:
+    ctl = Controller(VehicleConfig())
+    c, s = math.cos(x[YAW]), math.sin(x[YAW])
+    d = world_pts - x[[X, Y]]
+    body = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+    pic = picture(body, float(x[YAW]), ctl.config, 20.0)
+    return Sense(stamp_ns, x, np.eye(3) * 0.01, pic, body)
+
+
+def test_on_a_known_tunnel_a_blockage_midway_is_not_a_place() -> None:
+    """Guided by the stored path, the pilot does not stop where rubble closes the way
+    ahead mid-tunnel (it steers on, and squeezes when it stalls); unguided it would
+    survey there and report a dead end."""
+    rubble = walls(((9.0, -2.0), (9.0, 2.0)))  # closes the tunnel at x = 9 (as sonar sees it)
+    world = np.vstack([TUNNEL, rubble])
+    guide = np.column_stack([np.linspace(-20.0, 20.0, 81), np.zeros(81)])
+    for guided in (True, False):
+        pilot = Pilot()
+        pilot.take(0.0, np.array([-20.0, 0.0]), guide=guide if guided else None)
+        stopped_at = None
+        for k, xpos in enumerate(np.arange(-20.0, 8.0, 0.05)):
+            goal = pilot.tick(_sense_at(world, state(x=float(xpos)), k * 100_000_000))
+            if pilot.state == "surveying" and stopped_at is None:
+                stopped_at = float(xpos)
+            assert goal is not None
+        if guided:
+            assert stopped_at is None
+            assert isinstance(goal, Follow)
+        else:
+            assert stopped_at is not None
+            assert stopped_at > 0.0
+
+
+def test_a_guided_pilot_stalled_mid_tunnel_squeezes_then_gives_up() -> None:
+    world = TUNNEL
+    guide = np.column_stack([np.linspace(-20.0, 20.0, 81), np.zeros(81)])
+    pilot = Pilot()
+    pilot.take(0.0, np.array([-20.0, 0.0]), guide=guide)
+    x = state(x=-10.0)  # it never moves: something holds it
+    surveyed_at = None
+    for k in range(int(4 * pilot.config.stall_s * 10)):
+        pilot.tick(_sense_at(world, x, k * 100_000_000))
+        if k > 0 and k * 0.1 < pilot.config.stall_s * 0.99:
+            assert not pilot.squeeze_requested
+        if pilot.state == "surveying":
+            surveyed_at = k * 0.1
+            break
+    assert pilot.squeeze_requested or pilot.guide_stalls >= pilot.config.guide_stalls
+    assert surveyed_at == pytest.approx(pilot.config.guide_stalls * pilot.config.stall_s, abs=0.5)
+
+
+def test_the_guide_progresses_forward_only() -> None:
+    """A tunnel that doubles back (a hairpin) must not pull the vehicle back to its start."""
+    out = np.column_stack([np.linspace(0.0, 10.0, 21), np.zeros(21)])
+    back = np.column_stack([np.linspace(10.0, 0.0, 21), np.full(21, 1.5)])
+    pilot = Pilot()
+    pilot.take(0.0, np.array([0.0, 0.0]), guide=np.vstack([out, back]))
+    headings = []
+    for xpos in np.arange(0.0, 9.5, 0.5):
+        h, left = pilot._guide_ahead(np.array([xpos, 0.0]))
+        headings.append(h)
+    assert all(abs(h) < math.radians(45) for h in headings[:-4])
+    h, left = pilot._guide_ahead(np.array([5.0, 1.5]))  # on the way back
+    assert abs(abs(h) - math.pi) < math.radians(30)
+    assert left == pytest.approx(5.0, abs=0.6)
+
+
+def test_a_dead_end_survey_looks_past_a_wall_end_before_reporting() -> None:
+    """In a chamber's corner, a tunnel leaving it is seen edge-on past the end of a
+    wall: the pilot follows on toward it instead of calling the corner a dead end; in
+    a closed box it reports the dead end."""
+    from test_openings import CHAMBER
+
+    box = walls(((-30, -2), (3, -2)), ((3, -2), (3, 2)), ((3, 2), (-30, 2)))
+    for points, expect_dead_end in ((CHAMBER, False), (box, True)):
+        pilot = Pilot()
+        ctl = Controller(VehicleConfig())
+        pilot.take(0.0, np.array([-20.0, 0.0]))
+        pilot.survey_here(0)
+        pic = picture(points, 0.0, ctl.config, 20.0)
+        sense = Sense(0, state(), np.eye(3) * 0.01, pic, points)
+        pilot.tick(sense)
+        sense.stamp_ns = round(10e9)
+        goal = pilot.tick(sense)
+        if expect_dead_end:
+            assert pilot.arrival is not None
+            assert pilot.arrival.kind == "dead_end"
+        else:
+            assert pilot.arrival is None
+            assert pilot.state == "turning"
+            assert isinstance(goal, Turn)
+            assert 30.0 < math.degrees(pilot.axis) < 90.0

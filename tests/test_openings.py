@@ -12,6 +12,8 @@ from perception.openings import (
     LocalSonarMap,
     find_openings,
     free_ranges,
+    occlusion_gaps,
+    opening_directions,
     profile_headings,
     widest_point,
 )
@@ -106,3 +108,76 @@ def test_an_isolated_return_is_left_out_of_the_picture() -> None:
     m.add_beam(beam(2.5, math.pi / 2, 3.0), (0.0, 0.0, 0.0))  # a lone spurious echo
     assert len(m.points_body((0.0, 0.0, 0.0), isolated_m=None)) == 21
     assert len(m.points_body((0.0, 0.0, 0.0))) == 20
+
+
+def seen_from_origin(
+    *segments: tuple[tuple[float, float], tuple[float, float]], step_deg: float = 1.0
+) -> np.ndarray:
+    """What a sonar at the origin sees of these walls: the nearest hit per bearing."""
+    out = []
+    for b in np.radians(np.arange(-180.0, 180.0, step_deg)):
+        d = np.array([math.cos(b), math.sin(b)])
+        best = math.inf
+        for (x0, y0), (x1, y1) in segments:
+            p0, e = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
+            m = np.array([[d[0], -e[0]], [d[1], -e[1]]])
+            if abs(np.linalg.det(m)) < 1e-12:
+                continue
+            t, u = np.linalg.solve(m, p0)
+            if t > 0 and 0 <= u <= 1:
+                best = min(best, t)
+        if best < 20.0:
+            out.append(best * d)
+    return np.array(out)
+
+
+# The vehicle in a corner of a chamber (x -13..1, y -1..9); a 3 m wide tunnel leaves
+# the chamber's east wall between y = 2 and 5, seen edge-on from the corner.
+CHAMBER = seen_from_origin(
+    ((1.0, -1.0), (1.0, 2.0)),
+    ((1.0, 5.0), (1.0, 9.0)),
+    ((1.0, 2.0), (20.0, 2.0)),
+    ((1.0, 5.0), (20.0, 5.0)),
+    ((-13.0, -1.0), (1.0, -1.0)),
+    ((-13.0, -1.0), (-13.0, 9.0)),
+    ((-13.0, 9.0), (1.0, 9.0)),
+)
+
+
+def test_a_wall_end_with_wall_seen_past_it_is_a_gap_to_look_past() -> None:
+    gaps = occlusion_gaps(CHAMBER)
+    assert gaps, "the end of the short wall hides the side tunnel"
+    nearest = gaps[0]
+    # between the end of the wall at (1, 2) and the tunnel's far wall seen past it
+    assert 1.0 < nearest[0] < 3.0
+    assert 2.0 < nearest[1] < 5.0
+    assert len(gaps) <= 2
+
+
+def test_continuous_walls_have_no_gap() -> None:
+    box = walls(((-3, -2), (3, -2)), ((3, -2), (3, 2)), ((3, 2), (-3, 2)), ((-3, 2), (-3, -2)))
+    assert occlusion_gaps(box) == []
+
+
+def test_one_free_sector_holding_two_ways_gives_two_directions() -> None:
+    """Free range with two peaks and a deep dip between them in one sector: two ways."""
+    h = profile_headings(3.0)
+    free = np.full(h.shape, 2.0)
+    deg = np.degrees(h)
+    free[(deg > 30) & (deg < 160)] = 8.0  # one sector, 30..160 deg
+    free[(deg > 40) & (deg < 60)] = 20.0  # a tunnel at 50 deg
+    free[(deg > 120) & (deg < 150)] = 16.0  # a chamber's far corner at 135 deg
+    ops = find_openings(h, free, 6.0)
+    assert len(ops) == 1
+    dirs = sorted(round(math.degrees(d)) for d in opening_directions(h, free, ops))
+    assert len(dirs) == 2
+    assert abs(dirs[0] - 50) <= 6
+    assert abs(dirs[1] - 135) <= 9
+
+
+def test_a_plain_tunnel_opening_is_one_direction() -> None:
+    h = profile_headings(3.0)
+    free = free_ranges(TUNNEL, h, 0.6, 20.0)
+    ops = find_openings(h, free, 6.0)
+    dirs = opening_directions(h, free, ops)
+    assert len(dirs) == len(ops) == 2
