@@ -68,6 +68,7 @@ DOCK_SHIFTS = tuple(
     for along in (0.0, -1.5, 1.5, -3.0, 3.0, -4.5, 4.5)
     for across in (0.0, -1.5, 1.5, -3.0, 3.0)
 )
+RETRACE_DOCK_M = 15.0  # a retrace that stops this near the tether hands over to docking
 HEIGHT_WINDOW = 150  # radial scans (a turn in 2 s): the last ~5 min of tunnel followed
 
 
@@ -734,9 +735,11 @@ class Agent:
         shifts: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),),
     ) -> Any:
         """Register the arrival's survey onto the place's stored one, the initial guess
-        from the estimate, also moved by each of ``shifts`` (along and across the
-        vehicle's heading [m], yaw [rad]); the best converged registration (most
-        inliers, then least rms)."""
+        from the estimate. If that does not register well (converged, well observed,
+        60 % inliers), the guess moved by each of ``shifts`` (along and across the
+        vehicle's heading [m], yaw [rad]) is tried too: the best converged registration
+        (well observed first, then most inliers; within 5 % of the most, the smallest
+        move from the estimate)."""
         n = self.map.nodes[node]
         if (
             n.scan_points is None
@@ -745,27 +748,38 @@ class Agent:
             or len(arrival.scan_points) < 20
         ):
             return NoRegistration("too_few_points")
-        best: Any = None
-        for along, across, dyaw in shifts:
+        stored_pose, stored_points = n.scan_pose, n.scan_points
+
+        def attempt(move: tuple[float, float, float]) -> Any:
+            along, across, dyaw = move
             pose = arrival.scan_pose.copy()
             c, s_ = math.cos(float(pose[2])), math.sin(float(pose[2]))
             pose[0] += along * c - across * s_
             pose[1] += along * s_ + across * c
             pose[2] = wrap(float(pose[2]) + dyaw)
-            reg = register_points(
-                arrival.scan_points, n.scan_points, relative_pose(n.scan_pose, pose)
-            )
-            if best is None or (
-                not isinstance(reg, NoRegistration)
-                and reg.converged
-                and (
-                    isinstance(best, NoRegistration)
-                    or not best.converged
-                    or (reg.inlier_fraction, -reg.rms_m) > (best.inlier_fraction, -best.rms_m)
-                )
-            ):
-                best = reg
-        return best
+            guess = relative_pose(stored_pose, pose)
+            return register_points(arrival.scan_points, stored_points, guess)
+
+        first = attempt((0.0, 0.0, 0.0))
+        good = (
+            not isinstance(first, NoRegistration)
+            and first.converged
+            and not first.degenerate
+            and first.inlier_fraction >= 0.6
+        )
+        if good or len(shifts) <= 1:
+            return first
+        found: list[tuple[Any, float]] = []
+        for move in shifts:
+            reg = first if move == (0.0, 0.0, 0.0) else attempt(move)
+            if not isinstance(reg, NoRegistration) and reg.converged:
+                found.append((reg, math.hypot(move[0], move[1]) + 5.0 * abs(move[2])))
+        if not found:
+            return first
+        observed = [f for f in found if not f[0].degenerate] or found
+        most = max(f[0].inlier_fraction for f in observed)
+        near_best = [f for f in observed if f[0].inlier_fraction >= most - 0.05]
+        return min(near_best, key=lambda f: (f[1], f[0].rms_m))[0]
 
     def _recognise(
         self, new: int, arrival: Arrival, evidence: dict[int, int] | None = None
@@ -1100,7 +1114,8 @@ class Agent:
             self.pilot.arrival = None
             self._retrace = None
             self.pilot.hold()
-            if near < 6.0:
+            if near < RETRACE_DOCK_M:
+                # near enough for docking to find the tether with the sonar
                 self.at_node = self.map.tether()
                 return "success"
             self.log(self.stamp_ns, "retrace_failed", f"stopped {near:.0f} m from the tether")

@@ -197,6 +197,20 @@ class Guard(py_trees.behaviour.Behaviour):
         return Status.SUCCESS
 
 
+class NoFailsafe(py_trees.behaviour.Behaviour):
+    """FAILURE once the guard has fired: a failsafe return that failed must not hand
+    the vehicle back to the plan (it would undock and explore again)."""
+
+    def __init__(self, name: str = "no failsafe") -> None:
+        super().__init__(name)
+        self.bb = self.attach_blackboard_client(name=name, namespace="/mission")
+        self.bb.register_key(key="guard_reason", access=Access.READ)
+
+    def update(self) -> Status:
+        fired = self.bb.exists("guard_reason") and bool(self.bb.guard_reason)
+        return Status.FAILURE if fired else Status.SUCCESS
+
+
 def build_tree(mission: Mission, agent: AgentLike) -> py_trees.trees.BehaviourTree:
     """The mission's tree with ``agent`` on the blackboard (which is cleared first:
     py_trees keeps one blackboard per process)."""
@@ -221,7 +235,7 @@ def build_root(mission: Mission) -> py_trees.behaviour.Behaviour:
     ]
     if dock is not None:
         safety.append(Dock(tol, attempts, name="dock (guard)", guarded=False))
-    plan: list[py_trees.behaviour.Behaviour] = []
+    plan: list[py_trees.behaviour.Behaviour] = [NoFailsafe()]
     if mission.undock is not None:
         plan.append(Undock(mission.undock.distance_m))
     if mission.explore is not None:

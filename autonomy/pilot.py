@@ -139,6 +139,7 @@ class Pilot:
         self._probes_left = self.config.probes
         self._follow_on_xy: FloatArray | None = None  # where it last followed on from
         self._follow_ons_here = 0
+        self._axis_from = 0  # leg path points before this index are before the last turn
 
     # -- commands from the behaviours ------------------------------------------------
 
@@ -172,6 +173,7 @@ class Pilot:
         self._probes_left = self.config.probes
         self._follow_on_xy = None
         self._follow_ons_here = 0
+        self._axis_from = 0
         self._set_guide(guide)
 
     def _set_guide(self, guide: FloatArray | None) -> None:
@@ -384,7 +386,7 @@ class Pilot:
         so the track follows the tunnel), nudged toward the opening straight ahead.
         Openings further round are not followed: a place ahead would pull the axis."""
         cfg = self.config
-        path = self.leg_path()
+        path = self.leg_path()[self._axis_from :]  # travel since the last turn onto an axis
         if self._leg is not None and len(path) >= 2:
             d = np.linalg.norm(path - xy, axis=1)
             far = np.flatnonzero(d >= cfg.axis_reach_m)
@@ -445,6 +447,7 @@ class Pilot:
             self._follow_on_xy = xy.copy()
             self._follow_ons_here = 1
         self.axis = heading
+        self._axis_from = len(self.leg_path())  # the way it came is no longer the axis
         self.state = "turning"
         self._side_ticks = self._end_ticks = 0
         self._quiet_from = xy.copy()
