@@ -37,6 +37,7 @@ from hil.messages import (
     ImuSample,
     RadialSonarScan,
     ThrusterCommand,
+    as_reported,
 )
 from hil.pose_history import PoseHistory, radial_scan_world_points
 from hil.simulator import SimulatorConfig
@@ -436,7 +437,9 @@ class Agent:
         sense = self.sense()
         g = goal or self.goal
         self.control.depth_target_m = self._depth_target
-        cmd = self.control.command(g, sense.x, sense.picture, sense.points_body, self.stamp_ns)
+        raw = self.control.command(g, sense.x, sense.picture, sense.points_body, self.stamp_ns)
+        cmd = as_reported(raw)  # float32 demands, as they go over MAVLink
+        assert isinstance(cmd, ThrusterCommand)
         self._last_cmd = cmd
         return cmd
 

@@ -11,8 +11,9 @@ Written to ``out``:
   (``/navigation/estimate``, and ``/estimate/pose`` for Foxglove), map updates
   (``/map/graph`` as JSON, ``/map/scene`` for Foxglove), loop closures and every other
   autonomy event (``/autonomy/events``, and as log lines on ``/log``), and the tree's
-  status whenever it changes (``/autonomy/tree``); the metadata holds the effective
-  mission, seed and version;
+  status whenever it changes (``/autonomy/tree``), Foxglove views (``/tf``, the sonars as
+  point clouds, the tracks, loop closures: :mod:`hil.log.foxglove_views`); the metadata
+  holds the effective mission, seed, version and the vehicle link (``minefish.link``);
 * ``summary.json`` - the outcome and the figures (see :class:`MissionSummary`);
 * ``map.png`` - true and estimated tracks, the topological map, loop closures, tether.
 
@@ -44,6 +45,7 @@ from autonomy.scoring import (
 )
 from hil.errors import HilError
 from hil.link import InProcessLink, VehicleLink
+from hil.log.foxglove_views import FoxgloveViews
 from hil.log.mcap_log import McapRecorder
 from hil.messages import GroundTruth, HorizontalSonarBeam, Message, RadialSonarScan
 from hil.pose_history import euler_from_q_wxyz
@@ -59,6 +61,7 @@ FloatArray = NDArray[np.float64]
 NS = 1_000_000_000
 OUTCOMES = ("docked", "returned_not_docked", "lost", "collided", "aborted")
 NEAR_TETHER_M = 5.0
+FLUSH_EVERY_NS = 2 * NS  # the log is flushed this often (sim time): a crash loses less
 
 ESTIMATE_SCHEMA: dict[str, Any] = {
     "title": "minefish.Estimate",
@@ -162,6 +165,8 @@ class _Truth:
         self.yaw.append(euler_from_q_wxyz(gt.q_wxyz)[2])
 
     def at(self, stamp_ns: int) -> FloatArray:
+        if not self.stamps:
+            raise HilError("the vehicle sent no ground truth: places cannot be scored")
         k = int(np.searchsorted(np.asarray(self.stamps), stamp_ns))
         k = min(max(k, 0), len(self.stamps) - 1)
         return self.xyz[k]
@@ -207,8 +212,13 @@ def run_mission(
     closures_true = closures_false = 0
     limit_ns = round(m.limits.duration_s * NS)
     logging_on = m.logging.mcap
-    metadata = {**_metadata(loaded, world), **(extra_metadata or {})}
-    rec = McapRecorder(out / "log.mcap", metadata=metadata) if logging_on else None
+    metadata = {**_metadata(loaded, world, link), **(extra_metadata or {})}
+    rec = (
+        McapRecorder(out / "log.mcap", metadata=metadata, flush_every_ns=FLUSH_EVERY_NS)
+        if logging_on
+        else None
+    )
+    views = FoxgloveViews(rec) if rec is not None else None
     seen_events = 0
     map_version: tuple[int, int, int] = (-1, -1, -1)
     last_tip = ""
@@ -217,6 +227,7 @@ def run_mission(
     progress.start(f"mission {m.name} in {world.name}", int(m.limits.duration_s))
     done_s = 0
     status = py_trees.common.Status.RUNNING
+    clean = False  # a run that raises leaves its log as log.mcap.partial (no footer)
     try:
         if rec is not None:
             rec.__enter__()
@@ -287,18 +298,25 @@ def run_mission(
                         },
                     )
                     last_tip = tip_name
+            if views is not None:
+                views.period(now, messages, _pose(agent), truth.last)
             s = int(now // NS)
             if s > done_s:
                 progress.advance(s - done_s)
                 done_s = s
             if status != py_trees.common.Status.RUNNING:
                 break
+        if views is not None:
+            views.finish(link.now_ns)
+        clean = True
     except OSError as exc:
         raise HilError(f"{out}: cannot write the log ({exc.strerror})") from exc
     finally:
         link.close()
-        if rec is not None:
-            rec.__exit__(None, None, None)
+        if rec is not None and clean:
+            rec.close()
+        elif rec is not None:
+            rec.abort()
         progress.done()
     summary = _summarise(
         loaded,
@@ -327,7 +345,9 @@ def _wanted(msg: Message, sonar: bool, ground_truth: bool) -> bool:
     return ground_truth or not isinstance(msg, GroundTruth)
 
 
-def _metadata(loaded: LoadedMission, world: GridWorld) -> dict[str, dict[str, str]]:
+def _metadata(
+    loaded: LoadedMission, world: GridWorld, link: VehicleLink
+) -> dict[str, dict[str, str]]:
     return {
         "minefish.run": {
             "version": __version__,
@@ -340,7 +360,17 @@ def _metadata(loaded: LoadedMission, world: GridWorld) -> dict[str, dict[str, st
         },
         "minefish.world_spec": {"json": json.dumps(world.spec, sort_keys=True)},
         "minefish.simulator_config": {"json": loaded.simulator.model_dump_json()},
+        # the vehicle interface; a link may name itself (``kind``) and its MAVLink dialect
+        "minefish.link": {
+            "kind": str(getattr(link, "kind", "in_process")),
+            "dialect_hash": str(getattr(link, "dialect_hash", "")),
+        },
     }
+
+
+def _pose(agent: Agent) -> tuple[float, float, float, float, float, float]:
+    p = agent.navigator.nav.pose()
+    return (p.x, p.y, p.z, p.roll, p.pitch, p.yaw)
 
 
 def _write_world(rec: McapRecorder, world: GridWorld) -> None:
@@ -409,6 +439,14 @@ def _write_map(rec: McapRecorder, tmap: TopologicalMap, now: int) -> None:
     marks = [np.array([n.xyz, n.xyz + np.array([0.0, 0.0, 2.0])]) for n in tmap.places()]
     if marks:
         rec.write_scene_lines(now, "/map/places", "places", marks, (1.0, 0.2, 0.2, 1.0), 0.4)
+    kept = [tmap.nodes[lc.kept].xyz for lc in tmap.loop_closures if lc.kept in tmap.nodes]
+    if kept:
+        rings = [
+            np.array([p + np.array([0.0, 0.0, 2.5]), p + np.array([0.0, 0.0, 4.0])]) for p in kept
+        ]
+        rec.write_scene_lines(
+            now, "/map/loop_closures", "loop_closures", rings, (1.0, 0.85, 0.0, 1.0), 0.8
+        )
 
 
 def _outcome(

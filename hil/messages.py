@@ -14,6 +14,7 @@ for logging and evaluation and must never reach the autonomy.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -157,3 +158,50 @@ MESSAGE_TYPES: tuple[type, ...] = (
     CollisionEvent,
     SensorFault,
 )
+
+
+def _f32(x: float) -> float:
+    return float(np.float32(x))
+
+
+def _f32_array(a: FloatArray) -> FloatArray:
+    out: FloatArray = np.asarray(a, dtype=np.float64).astype(np.float32).astype(np.float64)
+    return out
+
+
+def as_reported(msg: Message) -> Message:
+    """``msg`` at the precision the vehicle's drivers report it: float32 for IMU, tilt,
+    sonar ranges and intensities, collisions and thruster demands (what MAVLink carries);
+    sonar head angles (exact steps), stamps, pressure (whole sensor counts) and the
+    ground truth unchanged. The simulator reports this way and the controller commands
+    this way, so a mission run in-process and one over MAVLink see the same numbers."""
+    if isinstance(msg, ImuSample):
+        return dataclasses.replace(
+            msg, accel_mps2=_f32_array(msg.accel_mps2), gyro_radps=_f32_array(msg.gyro_radps)
+        )
+    if isinstance(msg, TiltSample):
+        return dataclasses.replace(msg, roll_rad=_f32(msg.roll_rad), pitch_rad=_f32(msg.pitch_rad))
+    if isinstance(msg, HorizontalSonarBeam):
+        return dataclasses.replace(
+            msg,
+            range_m=_f32(msg.range_m),
+            intensity=_f32(msg.intensity),
+            max_range_m=_f32(msg.max_range_m),
+        )
+    if isinstance(msg, RadialSonarScan):
+        return dataclasses.replace(
+            msg, ranges_m=_f32_array(msg.ranges_m), max_range_m=_f32(msg.max_range_m)
+        )
+    if isinstance(msg, CollisionEvent):
+        return dataclasses.replace(
+            msg, position_world=_f32_array(msg.position_world), speed_mps=_f32(msg.speed_mps)
+        )
+    if isinstance(msg, ThrusterCommand):
+        return dataclasses.replace(
+            msg,
+            surge=_f32(msg.surge),
+            sway=_f32(msg.sway),
+            heave=_f32(msg.heave),
+            yaw=_f32(msg.yaw),
+        )
+    return msg

@@ -245,6 +245,13 @@ def build_parser() -> argparse.ArgumentParser:
     info = lib_sub.add_parser("info", help="summarise a descriptor library (.npz)")
     info.add_argument("path", type=Path)
     info.set_defaults(func=_cmd_library_info)
+
+    from autonomy.replay_cli import add_replay_commands
+
+    add_replay_commands(sub, bench_sub)
+    from hil.mavlink.cli import add_hil_commands
+
+    add_hil_commands(sub, bench_sub)
     return parser
 
 

@@ -8,6 +8,9 @@ Layout of a recording made by :class:`McapRecorder`:
 * optional Foxglove channels next to them (``foxglove.PoseInFrame``,
   ``foxglove.FrameTransform``, ``foxglove.PointCloud``, ``foxglove.SceneUpdate``,
   ``foxglove.Log``) with the property names of Foxglove's own JSON schemas, for viewing;
+* optional channels of the caller's own JSON schemas (:meth:`McapRecorder.write_record`:
+  the autonomy's estimates, map, events), marked ``minefish.channel: record`` in the
+  channel metadata;
 * MCAP Metadata records (seed, world spec, sensor config, ...), always including
   ``minefish.recorder`` with the package version.
 
@@ -74,6 +77,10 @@ RECORDER_METADATA_NAME: Final = "minefish.recorder"
 """The metadata record every recording carries (package version, log format)."""
 
 LOG_FORMAT_VERSION: Final = "1"
+CHANNEL_KIND_KEY: Final = "minefish.channel"
+RECORD_CHANNEL: Final = "record"
+"""Channel metadata marking the channels of :meth:`McapRecorder.write_record` (the
+autonomy's own schemas): :func:`read_messages` skips them like the Foxglove views."""
 MESSAGE_ENCODING: Final = "json"
 SCHEMA_ENCODING: Final = "jsonschema"
 SCHEMA_PREFIX: Final = "minefish."
@@ -692,7 +699,9 @@ class McapRecorder:
             raise LogError("recorder is closed", source=str(self.path))
         return self._writer
 
-    def _channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
+    def _channel(
+        self, topic: str, schema_name: str, schema: Mapping[str, Any], record: bool = False
+    ) -> int:
         known = self._channels.get(topic)
         if known is not None:
             if known[1] != schema_name:
@@ -708,7 +717,8 @@ class McapRecorder:
         if schema_id is None:
             schema_id = self._writer.register_schema(schema_name, SCHEMA_ENCODING, _dumps(schema))
             self._schemas[schema_name] = schema_id
-        channel_id = self._writer.register_channel(topic, MESSAGE_ENCODING, schema_id, {})
+        meta = {CHANNEL_KIND_KEY: RECORD_CHANNEL} if record else {}
+        channel_id = self._writer.register_channel(topic, MESSAGE_ENCODING, schema_id, meta)
         self._channels[topic] = (channel_id, schema_name)
         return channel_id
 
@@ -757,7 +767,7 @@ class McapRecorder:
             data = _dumps(obj)
         except (TypeError, ValueError) as exc:
             raise LogError(f"{schema_name} not JSON-encodable ({exc})", field=topic) from None
-        channel_id = self._channel(topic, schema_name, json_schema)
+        channel_id = self._channel(topic, schema_name, json_schema, record=True)
         self._add(channel_id, stamp, data)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -1102,6 +1112,8 @@ def _class_for(info: _FileInfo, schema: Schema | None, channel: Channel) -> str 
         raise LogError("channel has no schema", source=src, field=channel.topic)
     if schema.name.startswith(FOXGLOVE_PREFIX):
         return None
+    if channel.metadata.get(CHANNEL_KIND_KEY) == RECORD_CHANNEL:
+        return None
     if channel.message_encoding != MESSAGE_ENCODING:
         raise LogError(
             f"message encoding is {channel.message_encoding!r}, expected {MESSAGE_ENCODING!r}",
@@ -1130,7 +1142,8 @@ def read_messages(
     topics: Collection[str] | None = None,
     allow_truncated: bool = False,
 ) -> Iterator[Message]:
-    """The typed messages of a recording in log-time order, foxglove.* channels skipped.
+    """The typed messages of a recording in log-time order; foxglove.* channels and the
+    channels of :meth:`McapRecorder.write_record` are skipped.
 
     Problems with the file as a whole (missing, not MCAP, truncated) raise
     :class:`LogError` at once; problems with a message (unknown schema, bad JSON, a

@@ -1,0 +1,24 @@
+"""The hardware-in-the-loop bridge: the simulator and the autonomy over MAVLink.
+
+PX4's simulator interface, for a submarine with sonars:
+
+* :mod:`hil.mavlink.dialect` - ``minefish.xml`` (``common.xml`` plus our messages,
+  ids 54000-54099), generated with pymavlink's mavgen into a cache in this package;
+* :mod:`hil.mavlink.frames` - the local origin and the ENU/FLU <-> NED/FRD conversions;
+* :mod:`hil.mavlink.codec` - our messages <-> MAVLink, pure functions;
+  :mod:`hil.mavlink.step_decoder` - a step's packets back into messages;
+* :mod:`hil.mavlink.transport` - link URLs and the TCP byte stream;
+* :mod:`hil.mavlink.server` - the simulator process (``minefish hil sim``), lockstep or
+  paced to the wall clock;
+* :mod:`hil.mavlink.link` - :class:`~hil.mavlink.link.MavlinkLink`, the autonomy's
+  ``VehicleLink`` over TCP;
+* :mod:`hil.mavlink.faults` - seeded link faults (loss, duplication, reordering,
+  corruption, stalls) in the simulator's sending path;
+* :mod:`hil.mavlink.run` - ``minefish hil run`` and the simulator subprocess;
+* :mod:`hil.mavlink.loopback` - :class:`~hil.mavlink.loopback.CodecLink`, the wire
+  without sockets (in process, every message through MAVLink bytes);
+  :mod:`hil.mavlink.testing` - a simulator server in a thread;
+* :mod:`hil.mavlink.bench` - ``minefish bench hil``; :mod:`hil.mavlink.cli` - the commands.
+
+Nothing is generated or imported at import time: the dialect is built on first use.
+"""
