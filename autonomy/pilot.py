@@ -263,7 +263,6 @@ class Pilot:
             if left <= 0.5:
                 # the stored path is used up: look on as on a new tunnel
                 self._guide = self._guide_s = None
-                self._quiet_from = None
                 self.squeeze_requested = False
             elif left > cfg.guide_end_m:
                 if self._stalled(sense.stamp_ns, xy):
@@ -276,8 +275,7 @@ class Pilot:
                         self._begin_survey(sense.stamp_ns)
                         return Hold()
                 return Follow(self.axis)
-            else:
-                self._quiet_from = None  # near the end: look for the place
+            # else near the end: look for the place (beyond the quiet zone of the start)
         if self.state == "following":
             if self._guide is None:
                 self._track_axis(pic, xy)

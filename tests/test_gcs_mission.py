@@ -353,3 +353,46 @@ def test_mavproxy_non_interactive_connects_and_saves_the_parameters(
     assert "Received 14 parameters" in mp.output
     assert "CRUISE_SPEED" in parm.read_text()
     assert mp.proc.returncode is not None
+
+
+@pytest.fixture(scope="module")
+def mavproxy_hil_run(
+    loaded: LoadedMission, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Any]:
+    """The same, in a running HIL mission: the simulator in its own process over
+    MAVLink in lockstep (``minefish hil run --spawn-sim --gcs``), MAVProxy on the
+    ground-station link."""
+    from hil.mavlink.run import run_hil_mission
+
+    base = tmp_path_factory.mktemp("mavproxy_hil")
+    home = base / "mavproxy"
+    home.mkdir()
+    port = free_udp_port()
+    mp = MavProxy(port, home)
+    gcs = GroundStationLink(f"udpout:127.0.0.1:{port}", mission=loaded, hold_for_start=True)
+    operator = Operator(gcs, mp)
+    try:
+        summary, figures = run_hil_mission(
+            loaded, base / "run", spawn=True, ground_station=gcs, observers=[operator]
+        )
+    finally:
+        gcs.close()
+        mp.stop()
+    return {"summary": summary, "figures": figures, "operator": operator, "out": base / "run"}
+
+
+def test_mavproxy_rtl_turns_a_vehicle_home_over_hil_too(
+    mavproxy_hil_run: dict[str, Any], mavproxy_run: dict[str, Any]
+) -> None:
+    s = mavproxy_hil_run["summary"]
+    op: Operator = mavproxy_hil_run["operator"]
+    assert mavproxy_hil_run["figures"]["link"]["counts"]["steps"] == round(s.sim_time_s * 10)
+    assert op.phase_at_rtl == "explore"
+    assert s.guard_reason == f"operator: {RETURN_REASON}"
+    assert s.outcome == "docked"
+    guard = next(e for e in op.agent.events if e.kind == "guard")
+    assert guard.stamp_ns == T_RTL_NS + NS // 10
+    # over MAVLink the mission is the in-process one (tests/test_mavlink_equivalence.py)
+    a = [(e.stamp_ns, e.kind, e.text) for e in mavproxy_run["operator"].agent.events]
+    b = [(e.stamp_ns, e.kind, e.text) for e in op.agent.events]
+    assert a == b

@@ -27,7 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -190,8 +190,13 @@ def run_hil_mission(
     gcs_signing_key: bytes | None = None,
     gcs_tlog: Path | None = None,
     progress: ProgressSink = NULL_PROGRESS,
+    ground_station: Any | None = None,
+    observers: Sequence[Any] = (),
 ) -> tuple[Any, dict[str, Any]]:
-    """Run ``loaded`` over MAVLink; ``(MissionSummary, link figures)``; writes ``out``."""
+    """Run ``loaded`` over MAVLink; ``(MissionSummary, link figures)``; writes ``out``.
+
+    ``ground_station``: a ground-station link already made (instead of ``gcs_url``; the
+    caller closes it); ``observers``: more per-period observers, after it."""
     from autonomy.run import run_mission
     from hil.world.spec import build_world
 
@@ -207,12 +212,14 @@ def run_hil_mission(
             url, expect=expect, timing=timing, pressure=loaded.simulator.sensors.pressure
         )
         stack.callback(link.close)
-        observers = []
-        gcs = None
-        if gcs_url is not None:
+        watchers: list[Any] = []
+        gcs = ground_station
+        if gcs is None and gcs_url is not None:
             gcs = _ground_station(gcs_url, loaded, gcs_signing_key, gcs_tlog)
             stack.callback(gcs.close)
-            observers.append(gcs)
+        if gcs is not None:
+            watchers.append(gcs)
+        watchers.extend(observers)
         info = link.info
         metadata = {
             "minefish.link": {
@@ -221,7 +228,7 @@ def run_hil_mission(
                 "dialect": dialect_id(),
                 "sim_config": info.config,
                 "sim_config_matches": str(info.config == expect.config).lower(),
-                "gcs": "yes" if gcs_url is not None else "no",
+                "gcs": "yes" if gcs is not None else "no",
             }
         }
         try:
@@ -231,7 +238,7 @@ def run_hil_mission(
                 world=world,
                 progress=progress,
                 link=link,
-                observers=observers,
+                observers=watchers,
                 extra_metadata=metadata,
             )
         finally:
