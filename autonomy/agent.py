@@ -204,7 +204,7 @@ class Agent:
         self._heights: list[float] = []  # passage heights of the latest radial scans
         self._crumbs: list[FloatArray] = []  # the estimated track, a point a metre
         self._squeeze_from: FloatArray | None = None  # pushing through a narrow spot
-        self._retrace: list[FloatArray] | None = None
+        self._retracing = False  # going home along its own track (the pilot has the path)
         self._landmark_by_descriptor: dict[int, int] = {}
 
     # -- sensing -------------------------------------------------------------------
@@ -1042,7 +1042,7 @@ class Agent:
         if tether is None:
             return "failure"
         t = self.map.nodes[tether]
-        if self._retrace is not None:
+        if self._retracing:
             return self._retrace_step(t.xyz[:2])
         self.drive()
         self._handle_arrival()
@@ -1099,8 +1099,8 @@ class Agent:
         path = [0]
         while path[-1] != here:
             path.append(int(pred[path[-1]]))
-        self._retrace = [crumbs[k].copy() for k in reversed(path)]
-        guide = np.vstack([pos[None, :2], np.array(self._retrace)])
+        self._retracing = True
+        guide = np.vstack([pos[None, :2], crumbs[path[::-1]]])
         v = guide[min(3, len(guide) - 1)] - guide[0]
         self.pilot.take(math.atan2(float(v[1]), float(v[0])), pos[:2], quiet_m=0.0, guide=guide)
         self.log(self.stamp_ns, "retrace", f"retracing {dist[0]:.0f} m of track to the tether")
@@ -1115,7 +1115,7 @@ class Agent:
         stopped = self.pilot.arrival is not None or self.pilot.state in ("idle", "holding")
         if near < 3.0 or stopped:
             self.pilot.arrival = None
-            self._retrace = None
+            self._retracing = False
             self.pilot.hold()
             if near < RETRACE_DOCK_M:
                 # near enough for docking to find the tether with the sonar
