@@ -8,7 +8,10 @@ Figures, measured in one run:
 * ``scan_registration_ms`` - median wall time of one registration of a
   horizontal-sonar turn against the local map of the turns before it, as the pipeline
   makes it, from a simulated run (target at most 100 ms);
-* ``campaign`` - for each seeded run (default: three mines and two caves, 500 m each,
+* ``profile_registration_ms`` - the same for the 3-D registration of a turn onto the
+  profiling sonar's swept surface (:mod:`navigation.profile_map`), from a simulated
+  cave (the pipeline makes it where the planar one does not fit);
+* ``campaign`` - for each seeded run (default: three mines and four caves, 500 m each,
   default sensor noise, the thruster model on) the figures of
   :func:`navigation.evaluation.trajectory_metrics` for the filter and for dead
   reckoning, and the worst over the runs against the issue's targets: drift at most 2 %
@@ -112,6 +115,49 @@ def registration_cost(log: Path, pairs: int = 40) -> float:
     return float(np.median(times) * 1e3) if times else float("nan")
 
 
+def profile_registration_cost(log: Path, turns: int = 40) -> float:
+    """Median ms of registering a horizontal turn in 3-D onto the rings of the last
+    ``window_s`` seconds (placed with ground truth: only the registration is timed)."""
+    from hil.log.mcap_log import read_messages
+    from hil.messages import RadialSonarScan
+    from hil.pose_history import euler_from_q_wxyz
+    from navigation.profile_map import PoseTrail, ProfileMap, register_to_profiles, turn_candidates
+
+    trail = PoseTrail(keep_s=80.0)
+    profiles = ProfileMap()
+    assembler = ScanAssembler()
+    pose = None
+    times: list[float] = []
+    topics = [GroundTruth.topic, HorizontalSonarBeam.topic, RadialSonarScan.topic]
+    for msg in read_messages(log, topics=topics):
+        if isinstance(msg, GroundTruth):
+            roll, pitch, yaw = euler_from_q_wxyz(msg.q_wxyz)
+            p = msg.position_world
+            pose = (p[0], p[1], yaw)
+            trail.add(msg.stamp_ns, (p[0], p[1], p[2], yaw, roll, pitch))
+        elif isinstance(msg, RadialSonarScan):
+            profiles.add_ring(msg, trail)
+        elif isinstance(msg, HorizontalSonarBeam) and pose is not None:
+            scan = assembler.add_beam(msg, pose)
+            if scan is None or len(profiles) < 5:
+                continue
+            t0 = time.perf_counter()
+            cand = turn_candidates(
+                scan.point_stamps_ns,
+                scan.ranges_m,
+                scan.head_angles_rad,
+                scan.reference_ns,
+                trail,
+                np.zeros(1),
+            )
+            if cand is not None:
+                register_to_profiles(cand, profiles, scan.pose_reference_world)
+                times.append(time.perf_counter() - t0)
+            if len(times) >= turns:
+                break
+    return float(np.median(times) * 1e3) if times else float("nan")
+
+
 def _worlds(quick: bool) -> list[tuple[str, Any]]:
     from hil.world.cave import CaveSpec, build_cave
     from hil.world.mine import MineSpec, build_mine
@@ -123,7 +169,7 @@ def _worlds(quick: bool) -> list[tuple[str, Any]]:
         out.append(
             (f"mine seed {seed}", lambda s=seed: build_mine(MineSpec(seed=s, target_length_m=700)))
         )
-    for seed in range(2):
+    for seed in range(4):
         out.append(
             (f"cave seed {seed}", lambda s=seed: build_cave(CaveSpec(seed=s, target_length_m=700)))
         )
@@ -147,6 +193,8 @@ def run_navigation_bench(
             simulate(world, log, seed=k, route="auto", max_sim_time_s=run_m / 0.5)
             if k == 0:
                 result["scan_registration_ms"] = registration_cost(log)
+            if name.startswith("cave") and "profile_registration_ms" not in result:
+                result["profile_registration_ms"] = profile_registration_cost(log)
             r = evaluate_log(log, filter_config=FilterConfig(thruster_model=True))
             result["campaign"][name] = {
                 est: {kk: v for kk, v in r[est].items() if kk != "counts"}
@@ -183,6 +231,7 @@ def run_navigation_bench(
         )
         <= 50.0,
         "scan_registration_ms <= 100": result.get("scan_registration_ms", np.inf) <= 100.0,
+        "profile_registration_ms <= 100": result.get("profile_registration_ms", 0.0) <= 100.0,
     }
     result["quick"] = quick
     return result
@@ -192,7 +241,8 @@ def format_navigation_table(r: dict[str, Any]) -> str:
     lines = [
         f"EKF predict {r['ekf_predict_us']:.1f} us, depth update {r['ekf_update_depth_us']:.1f} "
         f"us, relative-pose update {r['ekf_update_relative_pose_us']:.1f} us; scan "
-        f"registration {r.get('scan_registration_ms', float('nan')):.1f} ms",
+        f"registration {r.get('scan_registration_ms', float('nan')):.1f} ms, 3-D registration "
+        f"onto the profiles {r.get('profile_registration_ms', float('nan')):.1f} ms",
         f"{'run':<12}{'estimator':<16}{'distance m':>11}{'drift %':>9}{'ATE m':>8}"
         f"{'yaw deg/100m':>14}{'depth RMSE m':>14}{'NEES in':>9}",
     ]

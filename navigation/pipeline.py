@@ -20,6 +20,7 @@ reckoning the scan matching is measured against. Ground truth is never read here
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,11 +34,20 @@ from hil.messages import (
     GroundTruth,
     HorizontalSonarBeam,
     ImuSample,
+    RadialSonarScan,
     ThrusterCommand,
     TiltSample,
 )
 from navigation.ekf import FilterConfig, NavigationFilter
 from navigation.models import N_STATE, YAW, X, Y, Z, relative_pose, relative_pose_jacobians
+from navigation.profile_map import (
+    PoseTrail,
+    ProfileMap,
+    ProfileMapConfig,
+    ProfileRegistration,
+    register_to_profiles,
+    turn_candidates,
+)
 from navigation.scan_matching import (
     IcpConfig,
     LocalMap,
@@ -46,6 +56,7 @@ from navigation.scan_matching import (
     ScanAssembler,
     ScanAssemblerConfig,
     ScanMatcher,
+    compose,
 )
 
 FloatArray = NDArray[np.float64]
@@ -55,6 +66,7 @@ SENSOR_TOPICS = (
     TiltSample.topic,
     ThrusterCommand.topic,
     HorizontalSonarBeam.topic,
+    RadialSonarScan.topic,
 )
 RECORD_EVERY_NS = 100_000_000  # the estimate is recorded at 10 Hz
 # Turns a new one is registered against (see Navigator._register). Measured over 8
@@ -63,6 +75,13 @@ RECORD_EVERY_NS = 100_000_000  # the estimate is recorded at 10 Hz
 # 69 % -> 76 %), 3 was worse than 2 in both (placements of older turns are less certain,
 # and the mines' degenerate tunnels place them along the axis by dead reckoning only).
 LOCAL_MAP_TURNS = 1
+# A planar registration whose line residuals stay within this (1.5 times the sonar's
+# range noise) is taken as it is: the walls were the same curve at both heights, as the
+# vertical walls of a mine are. Above it the turn is registered in 3-D against the
+# profiling sonar's swept surface (navigation.profile_map), when that has enough of it.
+# Measured over 5 mines and 8 caves (500 m, default noise): the mines' planar residuals
+# were 0.043-0.054 m (10th-90th percentile), the caves' 0.062-0.12 m.
+PLANAR_RMS_LIMIT_M = 0.075
 
 
 @dataclass(frozen=True)
@@ -118,6 +137,8 @@ class Navigator:
         sonar_range_noise_m: float = 0.05,
         inconsistency_exponent: float = 0.0,
         record: bool = True,
+        profile_matching: bool = True,
+        profile_config: ProfileMapConfig | None = None,
     ) -> None:
         cfg = filter_config or default_filter_config()
         x0 = np.zeros(N_STATE)
@@ -135,12 +156,24 @@ class Navigator:
         self._map_turns = LOCAL_MAP_TURNS
         self._outcomes: dict[str, int] = {}
         self._next_record: int | None = None
+        # The 3-D side (navigation.profile_map): the profiling sonar's turns placed in an
+        # odometry frame that integrates the filter's predictions only (no update ever
+        # moves it, so the turns stay consistent with each other; REP 105's odom).
+        self.profile_matching = profile_matching and scan_matching
+        self.profiles = ProfileMap(profile_config)
+        self._trail = PoseTrail(keep_s=self.profiles.config.window_s + 20.0)
+        self._odom: FloatArray | None = None
+        self._radial_pending: list[RadialSonarScan] = []
+        self._registrations = {"planar": 0, "profile": 0, "profile_degenerate": 0}
 
     def handle(self, msg: object) -> Scan | None:
         """Feed one message; the completed horizontal-sonar turn, if this beam ended one."""
         nav = self.nav
         if isinstance(msg, ImuSample):
+            before = nav.pose() if nav.stamp_ns is not None else None
             nav.predict_imu(msg)
+            if self.profile_matching:
+                self._advance_odometry(before)
             stamp = nav.stamp_ns
             if (
                 self.record
@@ -155,6 +188,9 @@ class Navigator:
             nav.set_tilt(msg)
         elif isinstance(msg, ThrusterCommand):
             nav.set_command(msg)
+        elif isinstance(msg, RadialSonarScan) and self.profile_matching:
+            self._radial_pending.append(msg)
+            self._place_rings()
         elif isinstance(msg, HorizontalSonarBeam) and self.scan_matching:
             if nav.stamp_ns is None:
                 return None
@@ -207,12 +243,27 @@ class Navigator:
             result = matcher.match(scan, local_map, guess)
         else:
             result = matcher.match(scan)
-        if isinstance(result, Registration) and window and new >= 0:
+        planar_fits = (
+            isinstance(result, Registration)
+            and result.converged
+            and result.rms_m <= PLANAR_RMS_LIMIT_M
+        )
+        profile = (
+            self._register_profiles(scan, window[-1].scan)
+            if window and new >= 0 and not planar_fits and self.profile_matching
+            else None
+        )
+        if profile is not None:
+            z, cov = profile
+            out = nav.update_relative_pose(window[-1].clone, new, z, cov)
+            outcomes[str(out)] = outcomes.get(str(out), 0) + 1
+        elif isinstance(result, Registration) and window and new >= 0:
             cov = self._scale * _inconsistency(
                 result.rms_m, self._noise_m, self._exponent
             ) * result.covariance + self._placement_covariance(window, result)
             out = nav.update_relative_pose(window[-1].clone, new, result.pose, cov)
             outcomes[str(out)] = outcomes.get(str(out), 0) + 1
+            self._registrations["planar"] += 1
         elif isinstance(result, Registration):
             outcomes["no_clone_of_target"] = outcomes.get("no_clone_of_target", 0) + 1
         if new >= 0:
@@ -221,6 +272,70 @@ class Navigator:
             while len(window) > keep:
                 nav.drop_clone(window.pop(0).clone)
         self._window = window
+
+    def _advance_odometry(self, before: Any) -> None:
+        """Move the odometry frame by this IMU step's prediction and add it to the trail."""
+        nav = self.nav
+        p = nav.pose()
+        stamp = nav.stamp_ns
+        assert stamp is not None
+        if self._odom is None or before is None:
+            self._odom = np.array([p.x, p.y, p.yaw])
+        else:
+            step = relative_pose(
+                np.array([before.x, before.y, before.yaw]), np.array([p.x, p.y, p.yaw])
+            )
+            self._odom = compose(self._odom, step)
+        o = self._odom
+        self._trail.add(stamp, (float(o[0]), float(o[1]), p.z, float(o[2]), p.roll, p.pitch))
+        if self._radial_pending:
+            self._place_rings()
+
+    def _place_rings(self) -> None:
+        """Place the profiling turns the trail now covers (a turn is reported when its
+        last beam is taken, possibly before the IMU sample of that instant)."""
+        end = self._trail.end_ns
+        keep: list[RadialSonarScan] = []
+        for ring in self._radial_pending:
+            if end is not None and ring.stamp_ns <= end:
+                self.profiles.add_ring(ring, self._trail)
+            elif end is None or ring.stamp_ns <= end + 2_000_000_000:
+                keep.append(ring)
+            else:
+                self.profiles.rings_unplaced += 1
+        self._radial_pending = keep
+
+    def _register_profiles(
+        self, scan: Scan, anchor_scan: Scan
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """``T_anchor_new`` and its covariance from registering ``scan`` in 3-D onto the
+        swept surface (:func:`~navigation.profile_map.register_to_profiles`), in the
+        odometry frame the surface was placed in; None when it cannot be had."""
+        trail = self._trail
+        ends = trail.at(np.array([anchor_scan.reference_ns, scan.reference_ns], dtype=np.int64))
+        if ends is None or len(self.profiles) == 0:
+            return None
+        anchor, guess = ends[0, [0, 1, 3]], ends[1, [0, 1, 3]]
+        cand = turn_candidates(
+            scan.point_stamps_ns,
+            scan.ranges_m,
+            scan.head_angles_rad,
+            scan.reference_ns,
+            trail,
+            np.zeros(1),
+        )
+        reg: ProfileRegistration | None = (
+            None if cand is None else register_to_profiles(cand, self.profiles, guess)
+        )
+        if reg is None:
+            return None
+        self._registrations["profile"] += 1
+        self._registrations["profile_degenerate"] += int(reg.degenerate)
+        c, s = math.cos(float(anchor[2])), math.sin(float(anchor[2]))
+        rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        z = relative_pose(anchor, reg.pose)
+        cov = rot @ reg.covariance @ rot.T
+        return z, 0.5 * (cov + cov.T)
 
     def _local_map(self, window: list[_Turn], new: int) -> tuple[LocalMap, FloatArray | None]:
         """The map of ``window`` in the frame of its last turn, and the guess of the new
@@ -267,6 +382,11 @@ class Navigator:
             "relative_pose_outcomes": dict(self._outcomes),
             "assembler": vars(self.assembler.stats).copy() if self.scan_matching else {},
             "matcher": vars(self.matcher.stats).copy() if self.scan_matching else {},
+            "registrations": dict(self._registrations),
+            "profiles": {
+                "rings": self.profiles.rings_added,
+                "rings_unplaced": self.profiles.rings_unplaced,
+            },
             "numerical_faults": nav.numerical_faults,
         }
 
@@ -282,6 +402,7 @@ def run_navigation(
     registration_covariance_scale: float = 1.0,
     sonar_range_noise_m: float = 0.05,
     inconsistency_exponent: float = 0.0,
+    profile_matching: bool = True,
 ) -> NavigationTrack:
     """Run the pipeline (module docstring) from ``initial_pose`` = (x, y, z, yaw), the
     tether's surveyed position and the heading the vehicle is lowered with."""
@@ -294,6 +415,7 @@ def run_navigation(
         registration_covariance_scale=registration_covariance_scale,
         sonar_range_noise_m=sonar_range_noise_m,
         inconsistency_exponent=inconsistency_exponent,
+        profile_matching=profile_matching,
     )
     for msg in messages:
         navigator.handle(msg)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil.run_sim import simulate
@@ -91,3 +92,43 @@ def test_sensor_faults_are_gated_counted_and_survived(tmp_path: Path) -> None:
     assert f["ate_rmse_m"] < 0.5 * d["ate_rmse_m"]
     assert f["yaw_drift_deg_per_100m"] < 2.0
     assert f["depth_rmse_m"] < 0.1
+
+
+def test_in_a_cave_the_profiling_sonar_holds_the_track_better_than_the_plane(
+    tmp_path: Path,
+) -> None:
+    """A short descending cave: with the 3-D registration against the profiling sonar's
+    swept surface (used where the planar fit's residuals show the slices differ) the
+    filter's track is better than with planar scan matching alone."""
+    from hil.log.mcap_log import read_messages
+    from hil.messages import GroundTruth
+    from hil.pose_history import euler_from_q_wxyz
+    from hil.world.cave import CaveSpec, build_cave
+    from navigation.evaluation import trajectory_metrics
+    from navigation.pipeline import SENSOR_TOPICS, run_navigation
+
+    log = tmp_path / "cave.mcap"
+    spec = CaveSpec(seed=1, target_length_m=250, branches=1, loops=0, chambers=0)
+    simulate(build_cave(spec), log, seed=1, route="auto", max_sim_time_s=400)
+    truth: list[GroundTruth] = []
+    sensors: list[object] = []
+    for m in read_messages(log, topics=[GroundTruth.topic, *SENSOR_TOPICS]):
+        (truth.append(m) if isinstance(m, GroundTruth) else sensors.append(m))
+    gt_t = np.array([m.stamp_ns for m in truth])
+    gt_xyz = np.array([m.position_world for m in truth])
+    gt_yaw = np.array([euler_from_q_wxyz(m.q_wxyz)[2] for m in truth])
+    start = (*gt_xyz[0], gt_yaw[0])
+    figures: dict[bool, dict[str, float]] = {}
+    for profiles in (True, False):
+        track = run_navigation(sensors, start, profile_matching=profiles)
+        t, xyz, yaw, cov = track.arrays()
+        scored = trajectory_metrics(t, xyz, yaw, gt_t, gt_xyz, gt_yaw, cov)
+        figures[profiles] = {k: float(v) for k, v in scored.items() if v is not None}
+        if profiles:
+            assert track.counts["registrations"]["profile"] > 10
+            assert track.counts["profiles"]["rings"] > 100
+        else:
+            assert track.counts["registrations"]["profile"] == 0
+    assert figures[True]["ate_rmse_m"] < figures[False]["ate_rmse_m"]
+    assert figures[True]["drift_percent_of_distance"] < figures[False]["drift_percent_of_distance"]
+    assert figures[True]["nees_within_bounds_fraction"] > 0.7
