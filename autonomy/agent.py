@@ -206,6 +206,7 @@ class Agent:
         self._squeeze_from: FloatArray | None = None  # pushing through a narrow spot
         self._retracing = False  # going home along its own track (the pilot has the path)
         self._landmark_by_descriptor: dict[int, int] = {}
+        self._track_home: tuple[int, float | None] | None = None  # (stamp, length) cached
 
     # -- sensing -------------------------------------------------------------------
 
@@ -1011,8 +1012,10 @@ class Agent:
             return None
         t = self.map.nodes[tether]
         pos, _ = self._pose_now()
-        # no way on the map: twice the straight line (the track home is longer)
-        fallback = 2.0 * float(np.linalg.norm(pos[:2] - t.xyz[:2]))
+        # no way on the map: the way back along the vehicle's own track (what the
+        # retrace will follow), or twice the straight line before there is a track
+        track = self._track_home_m()
+        fallback = track if track is not None else 2.0 * float(np.linalg.norm(pos[:2] - t.xyz[:2]))
         if self.at_node is not None:
             d = self.map.route_length(self.at_node, tether)
             return fallback if d is None else d
@@ -1074,14 +1077,26 @@ class Agent:
 
     # -- the fallback home: back along the vehicle's own track -------------------------
 
-    def _begin_retrace(self) -> Status:
+    def _track_home_m(self) -> float | None:
+        """Length of the way home along the vehicle's own track (:meth:`_track_path`),
+        recomputed every 10 s of sim time (the guard asks every tick)."""
+        cached = self._track_home
+        if cached is not None and self.stamp_ns - cached[0] < 10 * NS:
+            return cached[1]
+        found = self._track_path()
+        length = None if found is None else found[1]
+        self._track_home = (self.stamp_ns, length)
+        return length
+
+    def _track_path(self) -> tuple[FloatArray, float] | None:
         """The shortest way home through where the vehicle has been: its estimated
         track as a graph (consecutive points, and points within 1.5 m of each other:
-        the same place passed twice), searched from here to the first point."""
+        the same place passed twice), searched from here to the first point. The path
+        (from here) and its length, or None without a track."""
         crumbs = np.asarray(self._crumbs, dtype=np.float64).reshape(-1, 2)
         pos, _ = self._pose_now()
         if len(crumbs) < 2:
-            return "failure"
+            return None
         n = len(crumbs)
         rows: list[int] = list(range(n - 1))
         cols: list[int] = list(range(1, n))
@@ -1095,15 +1110,24 @@ class Agent:
         here = int(tree.query(pos[:2])[1])
         dist, pred = dijkstra(graph, directed=False, indices=here, return_predecessors=True)
         if not np.isfinite(dist[0]):
-            return "failure"
+            return None
         path = [0]
         while path[-1] != here:
             path.append(int(pred[path[-1]]))
-        self._retracing = True
         guide = np.vstack([pos[None, :2], crumbs[path[::-1]]])
+        return guide, float(dist[0]) + float(np.linalg.norm(pos[:2] - crumbs[here]))
+
+    def _begin_retrace(self) -> Status:
+        """Home along the vehicle's own track (:meth:`_track_path`)."""
+        found = self._track_path()
+        if found is None:
+            return "failure"
+        guide, length = found
+        pos, _ = self._pose_now()
+        self._retracing = True
         v = guide[min(3, len(guide) - 1)] - guide[0]
         self.pilot.take(math.atan2(float(v[1]), float(v[0])), pos[:2], quiet_m=0.0, guide=guide)
-        self.log(self.stamp_ns, "retrace", f"retracing {dist[0]:.0f} m of track to the tether")
+        self.log(self.stamp_ns, "retrace", f"retracing {length:.0f} m of track to the tether")
         return "running"
 
     def _retrace_step(self, tether_xy: FloatArray) -> Status:

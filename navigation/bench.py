@@ -128,6 +128,7 @@ def profile_registration_cost(log: Path, turns: int = 40) -> float:
     assembler = ScanAssembler()
     pose = None
     times: list[float] = []
+    pending: list[RadialSonarScan] = []
     topics = [GroundTruth.topic, HorizontalSonarBeam.topic, RadialSonarScan.topic]
     for msg in read_messages(log, topics=topics):
         if isinstance(msg, GroundTruth):
@@ -135,8 +136,10 @@ def profile_registration_cost(log: Path, turns: int = 40) -> float:
             p = msg.position_world
             pose = (p[0], p[1], yaw)
             trail.add(msg.stamp_ns, (p[0], p[1], p[2], yaw, roll, pitch))
+            while pending and pending[0].stamp_ns <= msg.stamp_ns:
+                profiles.add_ring(pending.pop(0), trail)
         elif isinstance(msg, RadialSonarScan):
-            profiles.add_ring(msg, trail)
+            pending.append(msg)  # placed once the trail covers its last beam
         elif isinstance(msg, HorizontalSonarBeam) and pose is not None:
             scan = assembler.add_beam(msg, pose)
             if scan is None or len(profiles) < 5:

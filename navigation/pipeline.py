@@ -164,7 +164,13 @@ class Navigator:
         self._trail = PoseTrail(keep_s=self.profiles.config.window_s + 20.0)
         self._odom: FloatArray | None = None
         self._radial_pending: list[RadialSonarScan] = []
-        self._registrations = {"planar": 0, "profile": 0, "profile_degenerate": 0}
+        self._registrations = {
+            "planar": 0,  # applied planar registrations
+            "profile": 0,  # applied 3-D registrations onto the profiles
+            "profile_degenerate": 0,  # of those, along the passage unobservable
+            "profile_none": 0,  # too little of the turn fell on the swept surface
+            "profile_unplaced": 0,  # the trail did not cover the turn
+        }
 
     def handle(self, msg: object) -> Scan | None:
         """Feed one message; the completed horizontal-sonar turn, if this beam ended one."""
@@ -324,10 +330,12 @@ class Navigator:
             trail,
             np.zeros(1),
         )
-        reg: ProfileRegistration | None = (
-            None if cand is None else register_to_profiles(cand, self.profiles, guess)
-        )
+        if cand is None:
+            self._registrations["profile_unplaced"] += 1
+            return None
+        reg: ProfileRegistration | None = register_to_profiles(cand, self.profiles, guess)
         if reg is None:
+            self._registrations["profile_none"] += 1
             return None
         self._registrations["profile"] += 1
         self._registrations["profile_degenerate"] += int(reg.degenerate)

@@ -50,6 +50,7 @@ from hil.messages import RadialSonarScan
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+TURN_SLACK_NS = 50_000_000  # 0.05 s: five IMU periods
 
 
 class ProfileMapConfig(BaseModel):
@@ -110,15 +111,15 @@ class PoseTrail:
     def end_ns(self) -> int | None:
         return self._rows[-1][0] if self._rows else None
 
-    def at(self, stamps_ns: IntArray) -> FloatArray | None:
+    def at(self, stamps_ns: IntArray, slack_ns: int = 0) -> FloatArray | None:
         """(n, 6) poses interpolated at ``stamps_ns`` (None when the trail does not cover
-        them)."""
+        them; up to ``slack_ns`` past its end the last pose is held)."""
         if len(self._rows) < 2:
             return None
         rows = np.asarray(self._rows, dtype=np.float64)
         t = rows[:, 0]
         s = np.asarray(stamps_ns, dtype=np.float64)
-        if s.size == 0 or s.min() < t[0] or s.max() > t[-1]:
+        if s.size == 0 or s.min() < t[0] or s.max() > t[-1] + slack_ns:
             return None
         out = np.empty((s.size, 6))
         for k in range(6):
@@ -316,7 +317,9 @@ def turn_candidates(
     it, so a return 5 m away may be a metre above or below the nominal plane: the
     registration takes, for each return, the elevation that lies on the surface."""
     stamps = np.asarray(points_stamps_ns, dtype=np.int64)
-    poses = trail.at(np.append(stamps, np.int64(reference_ns)))
+    # The turn's last beam may be stamped a few milliseconds after the latest IMU
+    # sample the trail has (a beam is reported between two of them): held.
+    poses = trail.at(np.append(stamps, np.int64(reference_ns)), slack_ns=TURN_SLACK_NS)
     if poses is None:
         return None
     ref, poses = poses[-1], poses[:-1]
