@@ -73,8 +73,8 @@ class ProfileMapConfig(BaseModel):
     degeneracy_ratio: float = Field(0.05, gt=0, lt=1)
     degenerate_sigma_m: float = Field(10.0, gt=0)
     min_residual_sigma_m: float = Field(0.03, gt=0)
-    min_sigma_xy_m: float = Field(0.05, ge=0)
-    min_sigma_yaw_rad: float = Field(0.008, ge=0)
+    min_sigma_xy_m: float = Field(0.04, ge=0)
+    min_sigma_yaw_rad: float = Field(0.006, ge=0)
 
 
 @dataclass(frozen=True)
