@@ -15,8 +15,9 @@ along the true wall normal to a common height removed only half of it (the walls
 within 0.3 m).
 
 What this does instead. The radial (profiling) sonar turns about the vehicle's axis
-and draws the whole cross-section every two seconds; placed with the filter's poses,
-its turns ("rings") sample the tunnel's surface in 3-D along the path just travelled.
+and draws the whole cross-section every two seconds; placed with the vehicle's poses
+(a :class:`PoseTrail`), its turns ("rings") sample the tunnel's surface in 3-D along
+the path just travelled.
 Each horizontal return is a 3-D point too: the range along the beam, tilted with the
 measured roll and pitch, from the measured depth. :func:`register_to_profiles` finds
 the planar pose ``(x, y, yaw)`` of a horizontal turn's reference frame that puts its
@@ -29,10 +30,16 @@ cross-section, and where the tunnel is a smooth tube the translation along it is
 detected as unobservable and reported as such (as :mod:`navigation.scan_matching`
 does in the plane).
 
-The rings are placed with the filter's estimates at the time they were taken, so the
-result is a pose relative to the vehicle's recent track; :class:`Navigator` applies it
-as a relative pose between the clone of the previous turn and the new one (see
-:meth:`navigation.pipeline.Navigator._register`).
+Which poses. :class:`~navigation.pipeline.Navigator` feeds the trail from an odometry
+frame: the filter's predictions integrated, never moved by an update. Placed with the
+filter's own estimates instead, every correction would leave the rings before it and
+those after it a few centimetres apart, and the 3-D fit reads that seam as motion (over
+five simulated mines the drift went from 0.5 % to 10 %). The result is then the turn's
+pose in that odometry frame, which the navigator turns into a relative pose from the
+previous turn's clone to the new one (:meth:`~navigation.pipeline.Navigator._register`).
+The rings laid down since the previous turn were placed by dead reckoning from it, so
+part of the fit agrees with the prediction by construction; the covariance floors
+(:class:`ProfileMapConfig`) are sized for that.
 """
 
 from __future__ import annotations
@@ -61,7 +68,9 @@ class ProfileMapConfig(BaseModel):
     window_s: float = Field(40.0, gt=0, description="rings older than this are forgotten")
     min_range_m: float = Field(0.3, ge=0, description="profiling returns closer are dropped")
     max_range_margin_m: float = Field(0.05, ge=0)
-    normal_neighbours: int = Field(16, ge=5, le=64)
+    min_surface_points: int = Field(
+        16, ge=6, description="fewer ring points in the window: nothing to register onto"
+    )
     normal_radius_m: float = Field(1.2, gt=0, description="map points further are not used")
     max_flatness: float = Field(
         0.15, gt=0, le=1, description="max ratio of the smallest to the middle eigenvalue"
@@ -264,27 +273,6 @@ class _Surface:
                 self.normals[need[s_]] = vecs[:, 0]
 
 
-def _normals(points: FloatArray, tree: cKDTree, idx: IntArray, cfg: ProfileMapConfig) -> FloatArray:
-    """Unit surface normals at ``points[idx]`` (NaN where the neighbourhood is not a
-    surface), by principal components of the nearest neighbours."""
-    k = min(cfg.normal_neighbours, points.shape[0])
-    dist, nb = tree.query(points[idx], k=k, distance_upper_bound=cfg.normal_radius_m)
-    dist = np.asarray(dist).reshape(idx.size, k)
-    nb = np.asarray(nb).reshape(idx.size, k)
-    found = np.isfinite(dist)
-    w = found.astype(np.float64)
-    cnt = w.sum(axis=1)
-    q = points[np.where(found, nb, 0)]
-    mean = (q * w[..., None]).sum(axis=1) / np.maximum(cnt, 1.0)[:, None]
-    d = (q - mean[:, None, :]) * w[..., None]
-    cov = np.einsum("nki,nkj->nij", d, d) / np.maximum(cnt, 1.0)[:, None, None]
-    vals, vecs = np.linalg.eigh(cov)
-    normal = vecs[:, :, 0]
-    ok = (cnt >= 6) & (vals[:, 1] > 0) & (vals[:, 0] <= cfg.max_flatness * vals[:, 1])
-    normal[~ok] = np.nan
-    return normal
-
-
 def _weak(h: FloatArray, ratio: float) -> tuple[FloatArray | None, float]:
     htt = h[:2, :2]
     if h[2, 2] > 1e-12 * max(1.0, float(np.trace(htt))):
@@ -364,7 +352,7 @@ def register_to_profiles(
     fin = np.all(np.isfinite(cand.reshape(n_src, -1)), axis=1)
     cand = cand[fin]
     n_src = cand.shape[0]
-    if pts.shape[0] < cfg.normal_neighbours or n_src < cfg.min_pairs:
+    if pts.shape[0] < cfg.min_surface_points or n_src < cfg.min_pairs:
         return None
     flat = cand.reshape(-1, 3)
     tree = surface.tree
