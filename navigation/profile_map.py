@@ -33,8 +33,8 @@ does in the plane).
 Which poses. :class:`~navigation.pipeline.Navigator` feeds the trail from an odometry
 frame: the filter's predictions integrated, never moved by an update. Placed with the
 filter's own estimates instead, every correction would leave the rings before it and
-those after it a few centimetres apart, and the 3-D fit reads that seam as motion (over
-five simulated mines the drift went from 0.5 % to 10 %). The result is then the turn's
+those after it a few centimetres apart, and the 3-D fit reads that seam as motion (in a
+simulated mine the drift went from 0.5 % to 10 %). The result is then the turn's
 pose in that odometry frame, which the navigator turns into a relative pose from the
 previous turn's clone to the new one (:meth:`~navigation.pipeline.Navigator._register`).
 The rings laid down since the previous turn were placed by dead reckoning from it, so
