@@ -56,7 +56,6 @@ from navigation.scan_matching import (
     ScanAssembler,
     ScanAssemblerConfig,
     ScanMatcher,
-    compose,
 )
 
 FloatArray = NDArray[np.float64]
@@ -280,7 +279,8 @@ class Navigator:
         self._window = window
 
     def _advance_odometry(self, before: Any) -> None:
-        """Move the odometry frame by this IMU step's prediction and add it to the trail."""
+        """Move the odometry frame by this IMU step's prediction and add it to the trail
+        (plain floats: this runs at the IMU's rate)."""
         nav = self.nav
         p = nav.pose()
         stamp = nav.stamp_ns
@@ -288,10 +288,15 @@ class Navigator:
         if self._odom is None or before is None:
             self._odom = np.array([p.x, p.y, p.yaw])
         else:
-            step = relative_pose(
-                np.array([before.x, before.y, before.yaw]), np.array([p.x, p.y, p.yaw])
-            )
-            self._odom = compose(self._odom, step)
+            # the step in the frame of the pose before it, composed onto the odometry
+            cb, sb = math.cos(before.yaw), math.sin(before.yaw)
+            dx, dy = p.x - before.x, p.y - before.y
+            lx, ly = cb * dx + sb * dy, -sb * dx + cb * dy
+            o = self._odom
+            co, so = math.cos(o[2]), math.sin(o[2])
+            o[0] += co * lx - so * ly
+            o[1] += so * lx + co * ly
+            o[2] = math.remainder(o[2] + (p.yaw - before.yaw), 2.0 * math.pi)
         o = self._odom
         self._trail.add(stamp, (float(o[0]), float(o[1]), p.z, float(o[2]), p.roll, p.pitch))
         if self._radial_pending:

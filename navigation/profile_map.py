@@ -102,38 +102,63 @@ class ProfileRegistration:
 
 
 class PoseTrail:
-    """The filter's recent full poses (x, y, z, yaw, roll, pitch), for placing beams
-    that are reported after the fact (a profiling turn arrives when it ends)."""
+    """The vehicle's recent full poses (x, y, z, yaw, roll, pitch), for placing beams
+    that are reported after the fact (a profiling turn arrives when it ends).
+
+    Kept in a numpy buffer (one row per IMU step; interpolation touches only the rows
+    around the stamps asked for)."""
 
     def __init__(self, keep_s: float = 12.0) -> None:
         self._keep_ns = round(keep_s * 1e9)
-        self._rows: deque[tuple[int, float, float, float, float, float, float]] = deque()
-
-    def add(self, stamp_ns: int, pose: tuple[float, float, float, float, float, float]) -> None:
-        if self._rows and stamp_ns <= self._rows[-1][0]:
-            return
-        self._rows.append((int(stamp_ns), *pose))
-        while self._rows and self._rows[0][0] < stamp_ns - self._keep_ns:
-            self._rows.popleft()
+        self._t = np.zeros(0, dtype=np.int64)
+        self._p = np.zeros((0, 6))
+        self._n = 0  # rows in use
+        self._start = 0  # first row still kept
 
     @property
     def end_ns(self) -> int | None:
-        return self._rows[-1][0] if self._rows else None
+        return int(self._t[self._n - 1]) if self._n > self._start else None
+
+    def add(self, stamp_ns: int, pose: tuple[float, float, float, float, float, float]) -> None:
+        stamp = int(stamp_ns)
+        if self._n > self._start and stamp <= self._t[self._n - 1]:
+            return
+        if self._n == self._t.shape[0]:
+            # compact what is kept to the front, growing the buffer if it is half full
+            kept = self._n - self._start
+            cap = self._t.shape[0]
+            size = max(1024, 2 * kept) if kept * 2 >= cap else cap
+            t, p = np.zeros(size, dtype=np.int64), np.zeros((size, 6))
+            t[:kept], p[:kept] = self._t[self._start : self._n], self._p[self._start : self._n]
+            self._t, self._p, self._n, self._start = t, p, kept, 0
+        self._t[self._n] = stamp
+        self._p[self._n] = pose
+        self._n += 1
+        horizon = stamp - self._keep_ns
+        if self._t[self._start] < horizon:
+            kept_t = self._t[self._start : self._n]
+            self._start += int(np.searchsorted(kept_t, horizon))
 
     def at(self, stamps_ns: IntArray, slack_ns: int = 0) -> FloatArray | None:
         """(n, 6) poses interpolated at ``stamps_ns`` (None when the trail does not cover
         them; up to ``slack_ns`` past its end the last pose is held)."""
-        if len(self._rows) < 2:
+        if self._n - self._start < 2:
             return None
-        rows = np.asarray(self._rows, dtype=np.float64)
-        t = rows[:, 0]
-        s = np.asarray(stamps_ns, dtype=np.float64)
-        if s.size == 0 or s.min() < t[0] or s.max() > t[-1] + slack_ns:
+        t_all = self._t[self._start : self._n]
+        s = np.asarray(stamps_ns, dtype=np.int64)
+        if s.size == 0 or s.min() < t_all[0] or s.max() > t_all[-1] + slack_ns:
             return None
+        lo = max(0, int(np.searchsorted(t_all, s.min(), side="right")) - 1)
+        hi = min(t_all.size, int(np.searchsorted(t_all, s.max(), side="left")) + 1)
+        if hi - lo < 2:
+            lo, hi = max(0, hi - 2), max(hi, 2)
+        t = t_all[lo:hi].astype(np.float64)
+        rows = self._p[self._start + lo : self._start + hi]
+        sf = s.astype(np.float64)
         out = np.empty((s.size, 6))
         for k in range(6):
-            col = np.unwrap(rows[:, 1 + k]) if k in (3, 4, 5) else rows[:, 1 + k]
-            out[:, k] = np.interp(s, t, col)
+            col = np.unwrap(rows[:, k]) if k >= 3 else rows[:, k]
+            out[:, k] = np.interp(sf, t, col)
         return out
 
 
