@@ -306,15 +306,22 @@ class Agent:
         if trav is None or not self.pilot.on_leg:
             return
         nav = self.navigator.nav
-        p = nav.pose()
         cov = nav.P[np.ix_([X, Y, YAW], [X, Y, YAW])]
         if trav.edge is None:
             # a new tunnel: recognise it against everything older than this tunnel
             self._check_recognition(image, trav)
             idx = self.library.add(image, {"traversal_from": trav.from_node})
             if idx is not None:
+                # The landmark is where its image is: the middle of the stretch binned,
+                # half a descriptor window behind the vehicle (coming back the other way
+                # the same stretch is matched with the vehicle half a window beyond it;
+                # placing the landmark at the vehicle put a fix a whole window out).
                 lm = self.map.add_landmark(
-                    np.array([p.x, p.y, p.z]), cov, image.stamp_ns, idx, self.pilot.travelled_m
+                    np.asarray(image.centre_world, dtype=np.float64).copy(),
+                    cov,
+                    image.stamp_ns,
+                    idx,
+                    self.pilot.travelled_m,
                 )
                 trav.landmarks.append(lm)
                 self._landmark_by_descriptor[idx] = lm
@@ -352,10 +359,18 @@ class Agent:
                 break
         return best, best_d
 
-    def _mahalanobis2_xy(self, node_xy: FloatArray, node_cov: FloatArray, extra_m: float) -> float:
+    def _mahalanobis2_xy(
+        self,
+        node_xy: FloatArray,
+        node_cov: FloatArray,
+        extra_m: float,
+        at_xy: FloatArray | None = None,
+    ) -> float:
+        """Squared Mahalanobis distance of ``at_xy`` (default the vehicle) from a node."""
         nav = self.navigator.nav
         p = nav.pose()
-        d = np.array([p.x, p.y]) - node_xy
+        here = np.array([p.x, p.y]) if at_xy is None else at_xy
+        d = here - node_xy
         S = nav.P[np.ix_([X, Y], [X, Y])] + node_cov[:2, :2] + extra_m**2 * np.eye(2)
         return float(d @ np.linalg.solve(S, d))
 
@@ -369,7 +384,8 @@ class Agent:
             return
         lm, dist = hit
         node = self.map.nodes[lm]
-        m2 = self._mahalanobis2_xy(node.xyz[:2], node.covariance_xy_yaw, 2.0)
+        centre = np.asarray(image.centre_world, dtype=np.float64)[:2]
+        m2 = self._mahalanobis2_xy(node.xyz[:2], node.covariance_xy_yaw, 2.0, centre)
         self.counts["landmark_matches"] += 1
         if m2 > chi2.ppf(self.loop.gate_quantile, 2):
             self.counts["landmark_matches_far"] += 1  # alike, but not where it could be
@@ -402,15 +418,19 @@ class Agent:
         node = self.map.nodes[lm]
         nav = self.navigator.nav
         p = nav.pose()
-        m2 = self._mahalanobis2_xy(node.xyz[:2], node.covariance_xy_yaw, 2.0)
+        # The image's middle is the landmark's; the vehicle is where it is from that
+        # middle now (ahead of it by half a window, whichever way it is going).
+        centre = np.asarray(image.centre_world, dtype=np.float64)[:2]
+        m2 = self._mahalanobis2_xy(node.xyz[:2], node.covariance_xy_yaw, 2.0, centre)
         self.counts["landmark_matches"] += 1
         if m2 > chi2.ppf(self.loop.gate_quantile, 2):
             self.counts["landmark_matches_far"] += 1
             return
+        target = node.xyz[:2] + (np.array([p.x, p.y]) - centre)
         R = node.covariance_xy_yaw.copy()
         R[:2, :2] += 1.5**2 * np.eye(2)  # a slide image places the vehicle to about a metre along
         R[2, 2] = 1e4  # position only: yaw is left to the filter
-        outcome = nav.update_pose([node.xyz[0], node.xyz[1], p.yaw], R)
+        outcome = nav.update_pose([float(target[0]), float(target[1]), p.yaw], R)
         self._record_fix(image.stamp_ns, outcome, f"landmark {lm} (KL {dist:.2f})", landmark=lm)
 
     # -- the control tick ----------------------------------------------------------
