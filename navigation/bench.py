@@ -121,7 +121,7 @@ def profile_registration_cost(log: Path, turns: int = 40) -> float:
     from hil.log.mcap_log import read_messages
     from hil.messages import RadialSonarScan
     from hil.pose_history import euler_from_q_wxyz
-    from navigation.profile_map import PoseTrail, ProfileMap, register_to_profiles, turn_candidates
+    from navigation.profile_map import PoseTrail, ProfileMap, register_to_profiles, scan_candidates
 
     trail = PoseTrail(keep_s=80.0)
     profiles = ProfileMap()
@@ -145,14 +145,7 @@ def profile_registration_cost(log: Path, turns: int = 40) -> float:
             if scan is None or len(profiles) < 5:
                 continue
             t0 = time.perf_counter()
-            cand = turn_candidates(
-                scan.point_stamps_ns,
-                scan.ranges_m,
-                scan.head_angles_rad,
-                scan.reference_ns,
-                trail,
-                np.zeros(1),
-            )
+            cand = scan_candidates(scan, trail)
             if cand is not None:
                 register_to_profiles(cand, profiles, scan.pose_reference_world)
                 times.append(time.perf_counter() - t0)

@@ -46,7 +46,7 @@ from navigation.profile_map import (
     ProfileMapConfig,
     ProfileRegistration,
     register_to_profiles,
-    turn_candidates,
+    scan_candidates,
 )
 from navigation.scan_matching import (
     IcpConfig,
@@ -327,14 +327,7 @@ class Navigator:
         if ends is None or len(self.profiles) == 0:
             return None
         anchor, guess = ends[0, [0, 1, 3]], ends[1, [0, 1, 3]]
-        cand = turn_candidates(
-            scan.point_stamps_ns,
-            scan.ranges_m,
-            scan.head_angles_rad,
-            scan.reference_ns,
-            trail,
-            np.zeros(1),
-        )
+        cand = scan_candidates(scan, trail)
         if cand is None:
             self._registrations["profile_unplaced"] += 1
             return None

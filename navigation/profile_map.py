@@ -54,6 +54,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial import cKDTree
 
 from hil.messages import RadialSonarScan
+from navigation.scan_matching import Scan, _observed_inverse, _project_out, _weak_direction
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -298,23 +299,6 @@ class _Surface:
                 self.normals[need[s_]] = vecs[:, 0]
 
 
-def _weak(h: FloatArray, ratio: float) -> tuple[FloatArray | None, float]:
-    htt = h[:2, :2]
-    if h[2, 2] > 1e-12 * max(1.0, float(np.trace(htt))):
-        htt = htt - np.outer(h[:2, 2], h[2, :2]) / h[2, 2]
-    vals, vecs = np.linalg.eigh(0.5 * (htt + htt.T))
-    big = float(vals[1])
-    observed = max(float(vals[0]) / big, 0.0) if big > 0 else 0.0
-    if observed >= ratio:
-        return None, observed
-    u = vecs[:, 0].copy()
-    if abs(u[0]) >= abs(u[1]):
-        u *= math.copysign(1.0, u[0])
-    else:
-        u *= math.copysign(1.0, u[1])
-    return u, observed
-
-
 def turn_candidates(
     points_stamps_ns: IntArray,
     ranges_m: FloatArray,
@@ -349,6 +333,20 @@ def turn_candidates(
     out = np.stack([c * dx + s * dy, -s * dx + c * dy, world[:, 2]], axis=1)
     result: FloatArray = out.reshape(n, m, 3)
     return result
+
+
+def scan_candidates(scan: Scan, trail: PoseTrail) -> FloatArray | None:
+    """:func:`turn_candidates` of a :class:`~navigation.scan_matching.Scan`, at the
+    beam's nominal elevation (searching the elevations across the beam was measured
+    noisier than taking the middle, on simulated caves and mines)."""
+    return turn_candidates(
+        scan.point_stamps_ns,
+        scan.ranges_m,
+        scan.head_angles_rad,
+        scan.reference_ns,
+        trail,
+        np.zeros(1),
+    )
 
 
 def register_to_profiles(
@@ -415,14 +413,8 @@ def register_to_profiles(
             wj = jac * weight[:, None]
             h = jac.T @ wj
             g = wj.T @ res
-            weak, _ = _weak(h, cfg.degeneracy_ratio)
-            scale = max(float(np.trace(h)), 1e-12)
-            if weak is None:
-                hs, gs = h + 1e-9 * scale * np.eye(3), g
-            else:
-                u3 = np.array([weak[0], weak[1], 0.0])
-                pr = np.eye(3) - np.outer(u3, u3)
-                hs, gs = pr @ h @ pr + scale * np.outer(u3, u3), pr @ g
+            weak, _, _ = _weak_direction(h, cfg.degeneracy_ratio)
+            hs, gs = _project_out(h, g, weak)
             step = -np.linalg.solve(hs, gs)
             pose = pose + step
             if math.hypot(step[0], step[1]) < 1e-4 and abs(step[2]) < 5e-5:
@@ -433,15 +425,10 @@ def register_to_profiles(
     wj = jac * weight[:, None]
     h = jac.T @ wj
     sigma2 = max(float(np.sum(weight * res**2)) / max(res.size - 3, 1), cfg.min_residual_sigma_m**2)
-    weak, observed = _weak(h, cfg.degeneracy_ratio)
-    tiny = 1e-12 * max(float(np.trace(h)), 1e-12) * np.eye(3)
-    if weak is None:
-        cov = sigma2 * np.linalg.inv(h + tiny)
-    else:
+    weak, observed, _ = _weak_direction(h, cfg.degeneracy_ratio)
+    cov = sigma2 * _observed_inverse(h, weak)
+    if weak is not None:
         u3 = np.array([weak[0], weak[1], 0.0])
-        pr = np.eye(3) - np.outer(u3, u3)
-        scale = max(float(np.trace(h)), 1e-12)
-        cov = sigma2 * (pr @ np.linalg.inv(pr @ (h + tiny) @ pr + scale * np.outer(u3, u3)) @ pr)
         cov = cov + np.outer(u3, u3) * cfg.degenerate_sigma_m**2
     cov = cov + np.diag([cfg.min_sigma_xy_m**2, cfg.min_sigma_xy_m**2, cfg.min_sigma_yaw_rad**2])
     pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
