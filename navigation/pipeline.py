@@ -12,6 +12,10 @@ commands, horizontal-sonar beams) through :class:`~navigation.ekf.NavigationFilt
   local map of the last turns placed with their clones' estimates (see
   :meth:`Navigator._register`); the relative pose to the latest of them and its
   covariance update the filter between those two clones, which are dropped as they age.
+* the profiling sonar's turns are placed in 3-D in an odometry frame (the predictions
+  integrated, never moved by an update); where the planar registration's residuals show
+  the tunnel is not the same at both heights (a cave), the turn is registered in 3-D
+  onto that swept surface instead (:mod:`navigation.profile_map`).
 
 With ``scan_matching=False`` the same filter runs on IMU, depth and tilt alone: the dead
 reckoning the scan matching is measured against. Ground truth is never read here;
@@ -74,12 +78,13 @@ RECORD_EVERY_NS = 100_000_000  # the estimate is recorded at 10 Hz
 # 69 % -> 76 %), 3 was worse than 2 in both (placements of older turns are less certain,
 # and the mines' degenerate tunnels place them along the axis by dead reckoning only).
 LOCAL_MAP_TURNS = 1
-# A planar registration whose line residuals stay within this (1.5 times the sonar's
+# A planar registration whose line residuals stay within this (1.3 times the sonar's
 # range noise) is taken as it is: the walls were the same curve at both heights, as the
 # vertical walls of a mine are. Above it the turn is registered in 3-D against the
 # profiling sonar's swept surface (navigation.profile_map), when that has enough of it.
 # Measured over 5 mines and 8 caves (500 m, default noise): the mines' planar residuals
-# were 0.043-0.054 m (10th-90th percentile), the caves' 0.062-0.12 m.
+# were 0.043-0.054 m (10th-90th percentile), the caves' 0.062-0.12 m; 0.075 left the
+# worst cave at 2.7 % drift, 0.065 at 1.2 %, the mines unchanged either way.
 PLANAR_RMS_LIMIT_M = 0.065
 
 
