@@ -84,7 +84,7 @@ LOCAL_MAP_TURNS = 1
 # profiling sonar's swept surface (navigation.profile_map), when that has enough of it.
 # Measured over 5 mines and 8 caves (500 m, default noise): the mines' planar residuals
 # were 0.043-0.054 m (10th-90th percentile), the caves' 0.062-0.12 m; 0.075 left the
-# worst cave at 2.7 % drift, 0.065 at 1.2 %, the mines unchanged either way.
+# worst of the 8 caves at 2.7 % drift, 0.065 at 1.9 % (same floors), the mines unchanged.
 PLANAR_RMS_LIMIT_M = 0.065
 
 
