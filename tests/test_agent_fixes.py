@@ -1,0 +1,71 @@
+"""Slide-image fixes on a known tunnel, in either direction of travel.
+
+A slide image describes the stretch of tunnel behind the vehicle (its descriptor
+window); the landmark is kept at the middle of that stretch. Coming back the other way
+the same stretch is matched with the vehicle on its far side, so the fix must put the
+vehicle where it is from the image's middle, not at the landmark.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from autonomy.agent import Agent
+from autonomy.mission import load_mission
+from hil.messages import ImuSample
+
+MISSIONS = Path(__file__).resolve().parents[1] / "missions"
+
+
+def agent_at_start() -> Agent:
+    loaded = load_mission(MISSIONS / "short_loop.yaml")
+    agent = Agent(loaded, loaded.simulator, (3.0, -2.0, -5.0, 0.0))
+    agent.handle(ImuSample(10_000_000, np.array([0.0, 0.0, 9.81]), np.zeros(3)))
+    return agent
+
+
+def fix_target(agent: Agent, landmark_xyz: list[float], image_centre: list[float]) -> Any:
+    """Where a fix from a landmark matched on edge 7 puts the vehicle."""
+    lm = agent.map.add_landmark(
+        np.array(landmark_xyz), np.diag([0.01, 0.01, 1e-4]), 0, descriptor=0, along_m=0.0
+    )
+    agent.map.edges[7] = SimpleNamespace(landmarks=[lm])  # type: ignore[assignment]
+    agent._best_matches = lambda image, allowed: [(0.1, lm)]  # type: ignore[method-assign]
+    sent: list[Any] = []
+
+    def update_pose(z: Any, R: Any) -> str:
+        sent.append(np.asarray(z, dtype=np.float64))
+        return "accepted"
+
+    agent.navigator.nav.update_pose = update_pose  # type: ignore[method-assign,assignment]
+    image = SimpleNamespace(centre_world=np.array(image_centre), stamp_ns=20_000_000)
+    agent._relocalise_on_edge(image, 7)  # type: ignore[arg-type]
+    assert len(sent) == 1
+    return sent[0]
+
+
+def test_coming_back_over_a_landmark_where_the_estimate_is_right_changes_nothing() -> None:
+    agent = agent_at_start()
+    p = agent.navigator.nav.pose()
+    # Out along +x the landmark's image had its middle 2.5 m behind the vehicle; back
+    # along -x the same stretch is matched with the vehicle 2.5 m beyond it.
+    middle = [p.x + 2.5, p.y, p.z]
+    z = fix_target(agent, middle, middle)
+    assert z[0] == pytest.approx(p.x)
+    assert z[1] == pytest.approx(p.y)
+
+
+def test_the_fix_corrects_the_estimate_by_its_error_not_by_the_window() -> None:
+    agent = agent_at_start()
+    p = agent.navigator.nav.pose()
+    # The estimate has drifted 1 m along +x: the current image, placed with it, sits 1 m
+    # beyond the landmark's true middle.
+    middle = np.array([p.x + 2.5, p.y, p.z])
+    z = fix_target(agent, middle.tolist(), (middle + np.array([1.0, 0.0, 0.0])).tolist())
+    assert z[0] == pytest.approx(p.x - 1.0)
+    assert z[1] == pytest.approx(p.y)
