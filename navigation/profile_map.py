@@ -89,7 +89,8 @@ class ProfileMapConfig(BaseModel):
 
 @dataclass(frozen=True)
 class ProfileRegistration:
-    """``pose`` (x, y, yaw) of the turn's reference frame in the map's (world) frame."""
+    """``pose`` (x, y, yaw) of the turn's reference frame in the frame the rings were
+    placed in (the trail's: the navigator's odometry frame)."""
 
     pose: FloatArray
     covariance: FloatArray
@@ -184,7 +185,8 @@ def body_to_world(poses: FloatArray, body: FloatArray) -> FloatArray:
 
 
 class ProfileMap:
-    """The rings of the last :attr:`ProfileMapConfig.window_s` seconds, in the world."""
+    """The rings of the last :attr:`ProfileMapConfig.window_s` seconds, placed in the
+    frame of the trail they were given with (world axes, z up)."""
 
     def __init__(self, config: ProfileMapConfig | None = None) -> None:
         self.config = config or ProfileMapConfig()
