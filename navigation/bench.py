@@ -16,7 +16,9 @@ Figures, measured in one run:
   :func:`navigation.evaluation.trajectory_metrics` for the filter and for dead
   reckoning, and the worst over the runs against the issue's targets: drift at most 2 %
   of distance, yaw within 2 deg per 100 m, depth RMSE at most 0.10 m, NEES inside its
-  95 % bounds at least 90 % of the time.
+  95 % bounds at least 90 % of the time;
+* ``average_nees`` - the NEES averaged over the runs, sample by sample, against the
+  bounds for that many runs (:func:`navigation.evaluation.average_nees`).
 
 Wall-clock timing is what a benchmark is for; nothing here feeds the stack.
 """
@@ -176,11 +178,13 @@ def run_navigation_bench(
     *, quick: bool = False, progress: ProgressSink = NULL_PROGRESS
 ) -> dict[str, Any]:
     from hil.run_sim import simulate
+    from navigation.evaluation import average_nees, nees_series
     from navigation.pipeline import evaluate_log
 
     worlds = _worlds(quick)
     run_m = 120.0 if quick else RUN_M
     result: dict[str, Any] = {**ekf_step_costs(500 if quick else 2000), "campaign": {}}
+    series: list[np.ndarray] = []
     progress.start("navigation campaign", len(worlds))
     with tempfile.TemporaryDirectory() as tmp:
         for k, (name, build) in enumerate(worlds):
@@ -192,6 +196,8 @@ def run_navigation_bench(
             if name.startswith("cave") and "profile_registration_ms" not in result:
                 result["profile_registration_ms"] = profile_registration_cost(log)
             r = evaluate_log(log, filter_config=FilterConfig(thruster_model=True))
+            t, xyz, yaw, cov = r["_tracks"]["filter"].arrays()
+            series.append(nees_series(t, xyz, yaw, cov, *r["_truth"]))
             result["campaign"][name] = {
                 est: {kk: v for kk, v in r[est].items() if kk != "counts"}
                 for est in ("filter", "dead_reckoning")
@@ -202,6 +208,7 @@ def run_navigation_bench(
             progress.advance()
     progress.done()
     runs = list(result["campaign"].values())
+    result["average_nees"] = average_nees(series)
 
     def worst(key: str, est: str = "filter", low: bool = False) -> float:
         vals = [float(r[est][key]) for r in runs if r[est][key] is not None]
@@ -252,6 +259,14 @@ def format_navigation_table(r: dict[str, Any]) -> str:
                 f"{m['yaw_drift_deg_per_100m']:>14.2f}{m['depth_rmse_m']:>14.4f}"
                 f"{(nees if nees is not None else float('nan')):>9.0%}"
             )
+    a = r.get("average_nees")
+    if a:
+        lines.append(
+            f"NEES averaged over the {a['runs']:.0f} runs: mean {a['mean']:.2f} (3 if "
+            f"consistent), inside its 95 % bounds [{a['lower_bound']:.2f}, "
+            f"{a['upper_bound']:.2f}] {a['within_bounds_fraction']:.0%} of the time, below "
+            f"{a['below_bounds_fraction']:.0%}, above {a['above_bounds_fraction']:.0%}"
+        )
     for name, ok in r["targets"].items():
         lines.append(f"target {name}: {'met' if ok else 'MISSED'}")
     return "\n".join(lines)

@@ -15,7 +15,11 @@ Figures (:func:`trajectory_metrics`):
 * ``depth_rmse_m`` - rms depth error;
 * ``nees_within_bounds_fraction`` - the share of samples whose normalised estimation
   error squared over (x, y, yaw) lies inside the two-sided 95 % chi-square bounds for 3
-  degrees of freedom (only when covariances are given).
+  degrees of freedom (only when covariances are given); ``nees_below_bounds_fraction``
+  (covariance larger than the error: pessimistic) and ``nees_above_bounds_fraction``
+  (optimistic) say which way the rest fell.
+
+:func:`average_nees` is the Monte Carlo test over several runs.
 """
 
 from __future__ import annotations
@@ -106,8 +110,78 @@ def trajectory_metrics(
             raise InvalidInputError("covariance must be (N, 3, 3)", field="covariance_xy_yaw")
         cov = cov[inside]
         e = np.stack([xyz[:, 0] - g_xyz[:, 0], xyz[:, 1] - g_xyz[:, 1], err_yaw], axis=1)
-        out["nees_within_bounds_fraction"] = nees_within_bounds(e, cov)
+        v = nees(e, cov)
+        lo, hi = nees_bounds(3)
+        out["nees_within_bounds_fraction"] = _share(np.isfinite(v) & (v >= lo) & (v <= hi))
+        out["nees_below_bounds_fraction"] = _share(v < lo)
+        out["nees_above_bounds_fraction"] = _share(v > hi)
     return out
+
+
+def nees_series(
+    stamps_ns: ArrayLike,
+    est_xyz: ArrayLike,
+    est_yaw: ArrayLike,
+    covariance_xy_yaw: ArrayLike,
+    truth_stamps_ns: ArrayLike,
+    truth_xyz: ArrayLike,
+    truth_yaw: ArrayLike,
+) -> FloatArray:
+    """The NEES over (x, y, yaw) at each estimate inside the ground truth's span."""
+    t = np.asarray(stamps_ns, dtype=np.float64)
+    n = t.size
+    xyz = _column(est_xyz, n, "est_xyz", 3)
+    yaw = _column(est_yaw, n, "est_yaw")
+    cov = np.asarray(covariance_xy_yaw, dtype=np.float64)
+    if cov.shape != (n, 3, 3):
+        raise InvalidInputError("covariance must be (N, 3, 3)", field="covariance_xy_yaw")
+    ts = np.asarray(truth_stamps_ns, dtype=np.float64)
+    inside = (t >= ts[0]) & (t <= ts[-1])
+    g_xyz, g_yaw = interpolate_truth(t[inside], truth_stamps_ns, truth_xyz, truth_yaw)
+    e = np.stack(
+        [
+            xyz[inside, 0] - g_xyz[:, 0],
+            xyz[inside, 1] - g_xyz[:, 1],
+            wrap(yaw[inside] - g_yaw),
+        ],
+        axis=1,
+    )
+    return nees(e, cov[inside])
+
+
+def nees_bounds(dof: int, level: float = 0.95, runs: int = 1) -> tuple[float, float]:
+    """Two-sided chi-square ``level`` bounds of the NEES averaged over ``runs``
+    independent runs (``runs`` = 1: of one run's NEES)."""
+    from scipy.stats import chi2
+
+    k = dof * runs
+    a = (1.0 - level) / 2.0
+    return float(chi2.ppf(a, k) / runs), float(chi2.ppf(1.0 - a, k) / runs)
+
+
+def average_nees(series: list[FloatArray], level: float = 0.95, dof: int = 3) -> dict[str, float]:
+    """The textbook Monte Carlo consistency test: the NEES averaged over independent
+    runs, sample by sample (truncated to the shortest run), against the bounds of
+    :func:`nees_bounds` for that many runs. Unlike one run's share inside its bounds,
+    which a slowly varying error crossing zero can pull down for minutes, the average
+    is a sharp test: a filter that is pessimistic or optimistic on the whole fails it."""
+    n = min(s.size for s in series)
+    avg = np.mean(np.stack([s[:n] for s in series]), axis=0)
+    lo, hi = nees_bounds(dof, level, len(series))
+    return {
+        "runs": float(len(series)),
+        "samples": float(n),
+        "lower_bound": lo,
+        "upper_bound": hi,
+        "mean": float(np.nanmean(avg)),
+        "within_bounds_fraction": _share(np.isfinite(avg) & (avg >= lo) & (avg <= hi)),
+        "below_bounds_fraction": _share(avg < lo),
+        "above_bounds_fraction": _share(avg > hi),
+    }
+
+
+def _share(mask: NDArray[np.bool_]) -> float:
+    return float(np.count_nonzero(mask) / max(1, mask.size))
 
 
 def nees(errors: ArrayLike, covariances: ArrayLike) -> FloatArray:
@@ -127,14 +201,10 @@ def nees(errors: ArrayLike, covariances: ArrayLike) -> FloatArray:
 
 def nees_within_bounds(errors: ArrayLike, covariances: ArrayLike, level: float = 0.95) -> float:
     """Share of samples with NEES inside the two-sided chi-square ``level`` bounds."""
-    from scipy.stats import chi2
-
     e = np.asarray(errors, dtype=np.float64)
-    dof = e.shape[1]
-    lo, hi = chi2.ppf((1 - level) / 2, dof), chi2.ppf(1 - (1 - level) / 2, dof)
+    lo, hi = nees_bounds(e.shape[1], level)
     v = nees(e, covariances)
-    ok = np.isfinite(v) & (v >= lo) & (v <= hi)
-    return float(np.count_nonzero(ok) / max(1, v.size))
+    return _share(np.isfinite(v) & (v >= lo) & (v <= hi))
 
 
 def write_tum(path: Path, stamps_ns: ArrayLike, xyz: ArrayLike, yaw: ArrayLike) -> None:

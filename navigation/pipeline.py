@@ -471,10 +471,40 @@ def _record(track: NavigationTrack, nav: NavigationFilter) -> None:
     track.covariance_xy_yaw.append(P[np.ix_(idx, idx)].copy())
 
 
+# How well the evaluation knows its start: both estimators begin at the recording's
+# first true pose, and the run is scored in the frame that pose defines, so the pose
+# error at the start is zero (the figures only keep P positive definite); and a
+# recording that starts at rest (the simulator's do, at the tether) starts with the
+# filter's velocity, zero, right to within a slow drift. The mission prior
+# (FilterConfig.initial: 0.1 m, 0.01 rad, 0.2 m/s) is how well a tether is surveyed
+# and a heading known as the vehicle is lowered; in the evaluation nobody has that
+# error, and a filter told it had it is pessimistic from the start: 0.01 rad of
+# heading alone is a 1-sigma of 1 m across the track for every 100 m from the start.
+# Measured over the bench's 7 runs: NEES in bounds 77-96 % with the mission prior;
+# every other figure unchanged.
+EVALUATION_START = {"position_m": 1e-3, "yaw_rad": 1e-4}
+EVALUATION_START_AT_REST = {"velocity_mps": 0.02}
+AT_REST_MPS = 0.02
+
+
+def evaluation_config(
+    filter_config: FilterConfig | None = None, *, at_rest: bool = False
+) -> FilterConfig:
+    """``filter_config`` (default: the pipeline's) started as the evaluation starts it:
+    at the true pose, known to :data:`EVALUATION_START` (and, ``at_rest``, at zero
+    velocity known to :data:`EVALUATION_START_AT_REST`)."""
+    cfg = filter_config or default_filter_config()
+    update = {**EVALUATION_START, **(EVALUATION_START_AT_REST if at_rest else {})}
+    return cfg.model_copy(update={"initial": cfg.initial.model_copy(update=update)})
+
+
 def evaluate_log(log: Path, *, filter_config: FilterConfig | None = None) -> dict[str, Any]:
     """Run the full filter and dead reckoning over a recorded run and score both
     against its ground truth (keys ``filter`` and ``dead_reckoning``); also returns the
-    tracks and the ground truth for plots and TUM files (``_tracks``, ``_truth``)."""
+    tracks and the ground truth for plots and TUM files (``_tracks``, ``_truth``).
+
+    Both start at the recording's first true pose, with the prior of
+    :func:`evaluation_config` (``filter_config``'s, the start known exactly)."""
     from hil.log.mcap_log import read_messages
     from hil.pose_history import euler_from_q_wxyz
     from navigation.evaluation import trajectory_metrics
@@ -498,13 +528,20 @@ def evaluate_log(log: Path, *, filter_config: FilterConfig | None = None) -> dic
     gt_xyz = np.array([m.position_world for m in truth])
     gt_yaw = np.array([euler_from_q_wxyz(m.q_wxyz)[2] for m in truth])
     start = (float(gt_xyz[0, 0]), float(gt_xyz[0, 1]), float(gt_xyz[0, 2]), float(gt_yaw[0]))
-    result: dict[str, Any] = {"_tracks": {}, "_truth": (gt_t, gt_xyz, gt_yaw)}
+    at_rest = float(np.linalg.norm(truth[0].velocity_world)) <= AT_REST_MPS
+    cfg = evaluation_config(filter_config, at_rest=at_rest)
+    result: dict[str, Any] = {
+        "_tracks": {},
+        "_truth": (gt_t, gt_xyz, gt_yaw),
+        "started_at_rest": at_rest,
+        "config": cfg.model_dump(mode="json"),
+    }
     for name, matching in (("filter", True), ("dead_reckoning", False)):
         track = run_navigation(
             sensors,
             start,
             scan_matching=matching,
-            filter_config=filter_config,
+            filter_config=cfg,
         )
         t, xyz, yaw, cov = track.arrays()
         metrics = trajectory_metrics(t, xyz, yaw, gt_t, gt_xyz, gt_yaw, cov)
@@ -527,8 +564,7 @@ def write_evaluation(log: Path, out_dir: Path, *, thruster_model: bool = True) -
         raise InvalidInputError(
             f"cannot create output directory ({exc.strerror})", source=str(out_dir)
         ) from exc
-    cfg = FilterConfig(thruster_model=thruster_model)
-    result = evaluate_log(log, filter_config=cfg)
+    result = evaluate_log(log, filter_config=FilterConfig(thruster_model=thruster_model))
     tracks = result.pop("_tracks")
     gt_t, gt_xyz, gt_yaw = result.pop("_truth")
     f, d = result["filter"], result["dead_reckoning"]
@@ -537,7 +573,6 @@ def write_evaluation(log: Path, out_dir: Path, *, thruster_model: bool = True) -
         for k in ("ate_rmse_m", "drift_percent_of_distance", "yaw_drift_deg_per_100m")
     }
     result["recording"] = log.name
-    result["config"] = cfg.model_dump(mode="json")
     (out_dir / "navigation.json").write_text(
         json.dumps(result, indent=2, sort_keys=True, default=str) + "\n"
     )

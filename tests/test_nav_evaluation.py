@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from minefish.errors import InvalidInputError
-from navigation.evaluation import nees_within_bounds, trajectory_metrics, write_tum
+from navigation.evaluation import (
+    average_nees,
+    nees,
+    nees_bounds,
+    nees_within_bounds,
+    trajectory_metrics,
+    write_tum,
+)
 
 
 def _straight(n: int = 101) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -51,6 +58,34 @@ def test_nees_of_a_consistent_filter_is_mostly_in_bounds() -> None:
     assert 0.93 < inside < 0.97
     # An overconfident filter (covariance 10x too small) is mostly out of bounds.
     assert nees_within_bounds(e, np.broadcast_to(cov / 10, (4000, 3, 3))) < 0.2
+
+
+def test_average_nees_passes_a_consistent_filter_and_fails_a_pessimistic_one() -> None:
+    """The Monte Carlo test over 50 runs of a random-walk error: the NEES averaged
+    sample by sample stays mostly inside the 50-run bounds when the covariance is the
+    error's, and is below them throughout when it is twice too large - a factor that
+    one run's share inside its own, wide, bounds does not show at all."""
+    rng = np.random.default_rng(0)
+    n, runs = 1000, 50
+    sd = np.array([0.05, 0.05, 0.002])  # per-step increments of x, y, yaw
+    cov = np.einsum("n,ij->nij", np.arange(1, n + 1), np.diag(sd**2))
+    series, pessimistic, single = [], [], []
+    for _ in range(runs):
+        e = np.cumsum(rng.normal(0.0, 1.0, (n, 3)) * sd, axis=0)
+        series.append(nees(e, cov))
+        pessimistic.append(nees(e, 2.0 * cov))
+        single.append(nees_within_bounds(e, 2.0 * cov))
+    ok = average_nees(series)
+    assert ok["runs"] == runs
+    assert ok["samples"] == n
+    assert (ok["lower_bound"], ok["upper_bound"]) == pytest.approx(nees_bounds(3, runs=runs))
+    assert nees_bounds(3, runs=7)[0] == pytest.approx(10.283 / 7, rel=1e-3)  # chi2(21) 2.5 %
+    assert ok["within_bounds_fraction"] > 0.75
+    assert abs(ok["mean"] - 3.0) < 0.75
+    bad = average_nees(pessimistic)
+    assert bad["below_bounds_fraction"] > 0.95
+    assert bad["mean"] == pytest.approx(ok["mean"] / 2.0)
+    assert np.median(single) > 0.95  # one run's share: the same factor unseen
 
 
 def test_tum_file(tmp_path: Path) -> None:
