@@ -202,6 +202,9 @@ class Agent:
         self._settle_from: int | None = None
         self._radial_pending: list[RadialSonarScan] = []
         self._heights: list[float] = []  # passage heights of the latest radial scans
+        # While docking the depth is the tether point's (measured by the pressure sensor
+        # before undocking), not the middle of the passage: the point is 3-D.
+        self._dock_depth_m: float | None = None
         self._crumbs: list[FloatArray] = []  # the estimated track, a point a metre
         self._squeeze_from: FloatArray | None = None  # pushing through a narrow spot
         self._retracing = False  # going home along its own track (the pilot has the path)
@@ -298,6 +301,8 @@ class Agent:
         limit = self.limits.max_depth_m
         if limit is not None:
             target = min(target, limit - 1.0)
+        if self._dock_depth_m is not None:
+            target = self._dock_depth_m
         prev = self._depth_target
         self._depth_target = target if prev is None else prev + 0.4 * (target - prev)
 
@@ -1229,19 +1234,26 @@ class Agent:
             )
             self._dock_phase = "approach"
             self._settle_from = None
+            self._dock_depth_m = -float(t.xyz[2])
+            self._depth_target = self._dock_depth_m
         if self._dock_phase == "approach":
             tx, ty = self._dock_target
             self.goal = GoTo(tx, ty, 0.15, None)
             x = nav.x.reshape(-1)
             d = math.hypot(float(x[X]) - tx, float(x[Y]) - ty)
+            dz = abs(float(x[Z]) - float(t.xyz[2]))
             speed = math.hypot(float(x[4]), float(x[5]))
-            if d < 0.5 * tolerance_m and speed < 0.05:
+            if d < 0.5 * tolerance_m and dz < 0.5 * tolerance_m and speed < 0.05:
                 if self._settle_from is None:
                     self._settle_from = self.stamp_ns
                 elif self.stamp_ns - self._settle_from > 3 * NS:
                     self.docked = True
                     self.goal = Hold()
-                    self.log(self.stamp_ns, "docked", f"at the tether (estimated {d:.2f} m)")
+                    self.log(
+                        self.stamp_ns,
+                        "docked",
+                        f"at the tether (estimated {d:.2f} m across, {dz:.2f} m in depth)",
+                    )
                     return "success"
             else:
                 self._settle_from = None

@@ -39,6 +39,17 @@ class SlideImageConfig(BaseModel):
     max_axis_tilt_deg: float = Field(
         75.0, gt=0, lt=90, description="axes steeper than this have no usable roll reference"
     )
+    min_window_straightness: float = Field(
+        0.6,
+        ge=0,
+        le=1,
+        description=(
+            "least ratio of the straight distance between the descriptor window's first "
+            "and last scan centres to the travel between them: below it the window folds "
+            "back on itself (the vehicle turned round in it, at a dead end), its middle "
+            "is not the middle of the stretch binned and the stretch is binned twice"
+        ),
+    )
     spacing_m: float = Field(0.2, gt=0, description="travel between descriptors in the builder")
 
     @model_validator(mode="after")

@@ -67,6 +67,7 @@ NO_DESCRIPTOR_REASONS = (
     "axis_vertical",  # axis too steep for gravity to give a roll reference
     "window_gap",  # the descriptor window is not covered by scans
     "no_points",  # no wall point fell inside the bins
+    "folded",  # the descriptor window turns back on itself (the vehicle turned round)
 )
 
 
@@ -210,6 +211,14 @@ def slide_image_from_processed(
     ):
         return NoDescriptor("window_gap", f"scans cover {span:.2f} m of the descriptor window")
 
+    chord = float(np.linalg.norm(desc_scans[-1].centre_world - desc_scans[0].centre_world))
+    if span > 0.25 * config.descriptor_window_m and chord < config.min_window_straightness * span:
+        # Turned round inside the window (a dead end): the same walls twice, and the
+        # mean of the scan centres near the turn, not in the stretch's middle; such an
+        # image matched against one of a straight pass places the vehicle metres out.
+        return NoDescriptor(
+            "folded", f"{chord:.2f} m between the window's ends over {span:.2f} m of travel"
+        )
     centre = np.mean([s.centre_world for s in desc_scans], axis=0)
     points = np.concatenate([s.points_world for s in desc_scans], axis=0)
     bins, inside = bin_points(points, centre, axis, up, config)

@@ -331,3 +331,22 @@ def test_garbage_scans_never_crash_and_never_give_nan(data: list) -> None:
         assert np.isclose(np.linalg.norm(result.axis_world), 1.0)
     else:
         assert result.reason in NO_DESCRIPTOR_REASONS
+
+
+def test_a_window_that_turns_back_on_itself_gives_no_descriptor() -> None:
+    """Turned round at the end of a tunnel (19 m out, then back): while the descriptor
+    window holds both ways its middle sits near the turn, not in the stretch it bins,
+    so it gives no descriptor; once the way back fills the window it gives one again,
+    centred on that stretch."""
+    world = straight(ELLIPSE, rough_seed=2)
+    scans = scans_along(world, [(1, 0.0, DEPTH_Z), (20, 0.0, DEPTH_Z), (10, 0.0, DEPTH_Z)])
+    turn = 19.0  # path at the turn
+    assert isinstance(
+        compute_slide_image(window_ending_at(scans, turn), SlideImageConfig()), SlideImage
+    )
+    for back in (1.5, 2.5, 3.5):
+        result = no_descriptor(window_ending_at(scans, turn + back))
+        assert result.reason == "folded"
+    d = descriptor(window_ending_at(scans, turn + 5.0))
+    centre_x = world.to_world(np.array([[17.5, 0.0, DEPTH_Z]]))[0, 0]
+    assert abs(d.centre_world[0] - centre_x) < 0.2
