@@ -75,6 +75,8 @@ MAX_PITCH_RAD = math.radians(80.0)  # the Euler yaw rate divides by cos(pitch)
 _MAX_PENDING = 1000
 _PRUNE_CHUNK = 64
 _POSE = list(POSE_INDICES)
+_DEPTH_COLS = [Z]  # the only column of the state a depth reading depends on
+_EYE3 = np.eye(3)
 
 
 def depth_sigma_m(pressure: PressureConfig) -> float:
@@ -418,7 +420,7 @@ class NavigationFilter:
         self._counts: dict[str, dict[Outcome, int]] = {s: {} for s in SENSORS}
         self._numerical_faults = 0
         self._eye: dict[int, FloatArray] = {}
-        self._depth_H: dict[int, FloatArray] = {}
+        self._depth_H = depth_jacobian()[:, _DEPTH_COLS]
         self._q_cache: tuple[float, int, FloatArray] | None = None
         if stamp_ns is not None:
             self._start(int(stamp_ns))
@@ -954,17 +956,29 @@ class NavigationFilter:
         R: FloatArray,
         threshold: float | None,
         residual: Callable[[FloatArray, FloatArray], FloatArray],
+        cols: Sequence[int] | None = None,
     ) -> Outcome:
-        """Gate, then filterpy's Joseph-form update; z and hx are (m, 1) columns."""
+        """Gate, then the Joseph-form update; z and hx are (m, 1) columns.
+
+        ``H`` is the measurement Jacobian, (m, n); or, with ``cols``, only its columns
+        ``cols`` (m, len(cols)), the rest being zero (a relative pose touches 6 of the
+        state's columns, a depth 1). The Joseph form
+        ``(I - KH) P (I - KH)' + K R K'`` is formed, exactly, as
+        ``P - K (PH')' - (PH') K' + K S K'``: the same matrix for any gain, with
+        products of rank m instead of n x n ones (an update is a few dozen
+        microseconds of numpy calls, and most of them were the big products).
+        """
         kf = self._kf
         m = z.shape[0]
-        if z.shape != (m, 1) or hx.shape != (m, 1) or H.shape != (m, kf.dim_x):
+        n = kf.dim_x
+        width = n if cols is None else len(cols)
+        if z.shape != (m, 1) or hx.shape != (m, 1) or H.shape != (m, width):
             raise NavigationError(f"update shapes z {z.shape}, hx {hx.shape}, H {H.shape}")
         x_old: FloatArray = kf.x
         P_old: FloatArray = kf.P
         y = residual(z, hx)
-        PHt = P_old @ H.T
-        S = H @ PHt + R
+        PHt = P_old @ H.T if cols is None else P_old[:, cols] @ H.T
+        S = (H @ PHt if cols is None else H @ PHt[cols, :]) + R
         try:
             S_inv = np.linalg.inv(S)
         except np.linalg.LinAlgError:
@@ -974,37 +988,32 @@ class NavigationFilter:
             d2 = float((y.T @ S_inv @ y)[0, 0])
             if not d2 <= threshold:  # NaN fails too
                 return Outcome.REJECTED_GATE
-        # Joseph form, with the S the gate already formed (filterpy's update would
-        # form it again); the state stays in filterpy's container.
         K = PHt @ S_inv
-        IKH = self._identity(kf.dim_x) - K @ H
-        kf.x = x_old + K @ y
-        kf.P = IKH @ P_old @ IKH.T + K @ R @ K.T
-        x_new: FloatArray = kf.x
+        A = K @ PHt.T
+        P_new = P_old - A - A.T + (K @ S) @ K.T
+        x_new = x_old + K @ y
         x_new[YAW, 0] = wrap_angle(float(x_new[YAW, 0]))
         for j in range(len(self._clones)):
             k = N_STATE + 3 * j + 2
             x_new[k, 0] = wrap_angle(float(x_new[k, 0]))
-        P_new: FloatArray = kf.P
         P_sym = 0.5 * (P_new + P_new.T)
-        kf.P = P_sym
         if x_new.shape != x_old.shape or not (
             np.isfinite(P_sym).all() and np.isfinite(x_new).all()
         ):
-            kf.x, kf.P = x_old, P_old
             self._numerical_faults += 1
             return Outcome.REJECTED_INVALID
+        # the state stays in filterpy's container
+        kf.x = x_new
+        kf.P = P_sym
         return Outcome.ACCEPTED
 
     def _update_depth(self, depth_m: float) -> Outcome:
         x: FloatArray = self._kf.x
-        n = x.shape[0]
-        H = self._depth_H.get(n)
-        if H is None:
-            H = self._depth_H[n] = depth_jacobian(n)
         z = np.array([[depth_m]])
         hx = np.array([[-float(x[Z, 0])]])
-        return self._kalman_update(z, hx, H, self._depth_R, self._gate_depth, np.subtract)
+        return self._kalman_update(
+            z, hx, self._depth_H, self._depth_R, self._gate_depth, np.subtract, _DEPTH_COLS
+        )
 
     def _update_relative(self, event: _RelPose) -> Outcome:
         ia = self._pose_columns(event.clone_a)
@@ -1015,17 +1024,17 @@ class NavigationFilter:
         pa, pb = x[ia, 0], x[ib, 0]
         hx = relative_pose(pa, pb).reshape(3, 1)
         Ja, Jb = relative_pose_jacobians(pa, pb)
-        H = np.zeros((3, x.shape[0]))
-        H[:, ia] = Ja
-        H[:, ib] += Jb
-        return self._kalman_update(event.z, hx, H, event.R, self._gate_rel, relative_pose_residual)
+        H = np.concatenate([Ja, Jb], axis=1)  # the columns of pose a, then pose b
+        return self._kalman_update(
+            event.z, hx, H, event.R, self._gate_rel, relative_pose_residual, ia + ib
+        )
 
     def _update_fix(self, event: _PoseFix) -> Outcome:
         x: FloatArray = self._kf.x
-        H = np.zeros((3, x.shape[0]))
-        H[0, _POSE[0]] = H[1, _POSE[1]] = H[2, _POSE[2]] = 1.0
         hx = x[_POSE, :].copy()
-        return self._kalman_update(event.z, hx, H, event.R, self._gate_fix, relative_pose_residual)
+        return self._kalman_update(
+            event.z, hx, _EYE3, event.R, self._gate_fix, relative_pose_residual, _POSE
+        )
 
     def _pose_columns(self, clone_id: int | None) -> list[int] | None:
         if clone_id is None:

@@ -495,6 +495,49 @@ def test_a_relative_pose_between_two_clones_shrinks_the_current_pose_covariance(
     assert f.clone_estimate(a)[1][2, 2] == pytest.approx(0.01**2, rel=1e-6)
 
 
+def test_updates_equal_the_textbook_joseph_form_on_the_full_state() -> None:
+    """The update forms the Joseph form from the columns a measurement touches; it must
+    be the dense textbook one, ``(I - KH) P (I - KH)' + K R K'``, to rounding, for a
+    relative pose between clones, a pose fix and a depth."""
+    f = NavigationFilter(FilterConfig(), stamp_ns=0)
+    a = f.clone_pose()
+    for k in range(1, 201):
+        f.predict_imu(imu(k * 10 * MS, 0.05))
+    b = f.clone_pose(int(1.5 * S))
+    for k in range(201, 301):
+        f.predict_imu(imu(k * 10 * MS, 0.05))
+    n = f.x.shape[0]
+    ia = [N_STATE + 0, N_STATE + 1, N_STATE + 2]
+    ib = [N_STATE + 3, N_STATE + 4, N_STATE + 5]
+    R3 = np.array([[2e-3, 4e-4, 1e-5], [4e-4, 1e-3, -2e-5], [1e-5, -2e-5, 3e-5]])
+    for kind in ("relative", "fix", "depth"):
+        x0, P0 = f.x.reshape(-1).copy(), f.P.copy()
+        H = np.zeros((3, n))
+        if kind == "relative":
+            pa, pb = x0[ia], x0[ib]
+            hx = relative_pose(pa, pb)
+            H[:, ia], H[:, ib] = relative_pose_jacobians(pa, pb)
+            z, R = hx + np.array([0.03, -0.01, 0.004]), R3
+            assert f.update_relative_pose(a, b, z, R) == Outcome.ACCEPTED
+        elif kind == "fix":
+            hx = x0[[X, Y, YAW]]
+            H[0, X] = H[1, Y] = H[2, YAW] = 1.0
+            z, R = hx + np.array([0.1, -0.05, 0.002]), 0.01 * np.eye(3)
+            assert f.update_pose(z, R) == Outcome.ACCEPTED
+        else:
+            hx = np.array([-x0[Z]])
+            H = depth_jacobian(n)
+            z, R = hx + 0.004, np.array([[f.config.depth_noise_m**2]])
+            assert f._update_depth(float(z[0])) == Outcome.ACCEPTED
+        y = z - hx
+        K = P0 @ H.T @ np.linalg.inv(H @ P0 @ H.T + R)
+        IKH = np.eye(n) - K @ H
+        P_expect = IKH @ P0 @ IKH.T + K @ R @ K.T
+        # (atol: the depth prior is 100 m, so its update cancels 1e4 to a few 1e-6)
+        assert np.allclose(f.P, P_expect, rtol=1e-9, atol=1e-11), kind
+        assert np.allclose(f.x.reshape(-1), x0 + K @ y, rtol=1e-9, atol=1e-12), kind
+
+
 def test_cloning_equals_the_batch_solution_on_a_linear_case() -> None:
     # Yaw known exactly (no gyro noise, no yaw or bias uncertainty): the model is linear.
     config = FilterConfig(
