@@ -174,16 +174,19 @@ def distances(query: Prepared, reference: Prepared) -> FloatArray:
         from perception._kernels import sad_matrix
 
         out: FloatArray = sad_matrix(query.left, reference.left).astype(np.float64)
-        return out
+        return np.asarray(out, dtype=np.float64)
     if metric == "ssd":
         out = query.bias[:, None] + reference.bias[None, :] - 2.0 * (query.left @ reference.left.T)
-        return np.maximum(out, 0.0, out=out)
+        np.maximum(out, 0.0, out=out)
+        return np.asarray(out, dtype=np.float64)
     if metric == "correlation":
         out = 1.0 - query.left @ reference.right.T
-        return np.clip(out, 0.0, 2.0, out=out)
+        np.clip(out, 0.0, 2.0, out=out)
+        return np.asarray(out, dtype=np.float64)
     # KL: query.left = [p, ln p] against reference.right = [ln q, q] gives p.ln q + ln p.q.
     out = query.bias[:, None] + reference.bias[None, :] - query.left @ reference.right.T
-    return np.maximum(out, 0.0, out=out)
+    np.maximum(out, 0.0, out=out)
+    return np.asarray(out, dtype=np.float64)
 
 
 def pairwise(metric: MetricName, queries: ArrayLike, references: ArrayLike) -> FloatArray:
