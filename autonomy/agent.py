@@ -1176,6 +1176,32 @@ class Agent:
 
     # -- docking ---------------------------------------------------------------------
 
+    def _covariance_shifts(self) -> tuple[tuple[float, float, float], ...]:
+        """Initial-guess moves (along, across the heading [m], yaw [rad]) over the
+        estimate's 3-sigma region, 1.5 m apart (at most 15 m out), beyond what
+        :data:`DOCK_SHIFTS` already covers; empty when that grid covers it all."""
+        nav = self.navigator.nav
+        yaw = float(nav.x.reshape(-1)[YAW])
+        P = nav.P[np.ix_([X, Y], [X, Y])]
+        along = np.array([math.cos(yaw), math.sin(yaw)])
+        across = np.array([-math.sin(yaw), math.cos(yaw)])
+        ext_along = min(15.0, 3.0 * math.sqrt(max(float(along @ P @ along), 0.0)))
+        ext_across = min(15.0, 3.0 * math.sqrt(max(float(across @ P @ across), 0.0)))
+        if ext_along <= 4.5 and ext_across <= 3.0:
+            return ()
+        step = 1.5
+        alongs = step * np.arange(-math.ceil(ext_along / step), math.ceil(ext_along / step) + 1)
+        acrosses = step * np.arange(-math.ceil(ext_across / step), math.ceil(ext_across / step) + 1)
+        done = set(DOCK_SHIFTS)
+        out = [
+            (float(a), float(c), dyaw)
+            for dyaw in (0.0, -0.2, 0.2)
+            for a in alongs
+            for c in acrosses
+            if (float(a), float(c), dyaw) not in done
+        ]
+        return tuple(out)
+
     def begin_dock(self) -> None:
         self._dock_phase = "survey"
         self._dock_attempts += 1
@@ -1198,6 +1224,13 @@ class Agent:
                 return "running"
             self.pilot.arrival = None
             reg = self._relocalise_at(tether, arrival, DOCK_SHIFTS)
+            if reg is None:
+                # the estimate may be further off than the fixed grid reaches (after a
+                # long mission, metres across a tunnel the vehicle is truly in): search
+                # the estimate's own 3-sigma region before giving the attempt up
+                wide = self._covariance_shifts()
+                if wide:
+                    reg = self._relocalise_at(tether, arrival, wide)
             if reg is None:
                 # the sonar does not see the tether's surroundings here: this is not the
                 # tether (or not yet); survey again, then give up

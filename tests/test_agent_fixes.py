@@ -69,3 +69,65 @@ def test_the_fix_corrects_the_estimate_by_its_error_not_by_the_window() -> None:
     z = fix_target(agent, middle.tolist(), (middle + np.array([1.0, 0.0, 0.0])).tolist())
     assert z[0] == pytest.approx(p.x - 1.0)
     assert z[1] == pytest.approx(p.y)
+
+
+def _dead_end_walls() -> np.ndarray:
+    """A 3 m wide tunnel along x ending in a wall at x = 1 (the tether's dead end),
+    world frame, with a recess in one wall so the along-tunnel position is seen."""
+    xs = np.arange(-15.0, 1.0, 0.25)
+    ys = np.arange(-1.5, 1.5001, 0.25)
+    walls = [
+        np.column_stack([xs, np.full_like(xs, -1.5)]),
+        np.column_stack([xs[(xs < -8) | (xs > -6)], np.full(np.sum((xs < -8) | (xs > -6)), 1.5)]),
+        np.column_stack([np.full_like(ys, 1.0), ys]),
+        np.column_stack([np.full(9, -8.0), np.linspace(1.5, 3.5, 9)]),
+        np.column_stack([np.full(9, -6.0), np.linspace(1.5, 3.5, 9)]),
+        np.column_stack([np.linspace(-8.0, -6.0, 9), np.full(9, 3.5)]),
+    ]
+    return np.vstack(walls)
+
+
+def test_docking_searches_the_estimates_own_uncertainty_when_the_grid_misses() -> None:
+    """After a long mission the estimate can be metres across a tunnel the vehicle is
+    truly in (7 m, with 2.3 m of sigma across): the fixed grid of initial guesses does
+    not reach the survey taken at the tether, the 3-sigma search does, and finds the
+    true offset."""
+    from autonomy.agent import DOCK_SHIFTS
+    from autonomy.pilot import Arrival
+    from navigation.models import X, Y
+
+    agent = agent_at_start()
+    walls = _dead_end_walls()
+    tether = agent.map.add_place(
+        "tether",
+        np.array([0.0, 0.0, -5.0]),
+        np.diag([0.01, 0.01, 1e-4]),
+        0,
+        [np.pi],
+        scan_points=walls.copy(),  # the tether's survey, taken at (0, 0) heading +x
+        scan_pose=np.array([0.0, 0.0, 0.0]),
+    )
+    truth = np.array([-2.0, 0.0])
+    estimate = np.array([-2.0, 7.0, 0.0])  # 7 m across the tunnel
+    nav = agent.navigator.nav
+    assert agent._covariance_shifts() == ()  # at the start the grid covers it all
+    P = nav._kf.P
+    P[X, X], P[Y, Y] = 0.6**2, 2.34**2
+    arrival = Arrival(
+        kind="dead_end",
+        stamp_ns=20_000_000,
+        xyz=np.array([estimate[0], estimate[1], -5.0]),
+        covariance_xy_yaw=np.diag([0.36, 2.34**2, 1e-4]),
+        headings_rad=[np.pi],
+        arrived_heading_rad=np.pi,
+        scan_points=walls - truth,  # what the sonar sees from the true position
+        scan_pose=estimate,
+        path_xy=np.zeros((0, 2)),
+    )
+    assert agent._relocalise_at(tether, arrival, DOCK_SHIFTS) is None
+    wide = agent._covariance_shifts()
+    assert max(abs(c) for _, c, _ in wide) >= 7.0
+    reg = agent._relocalise_at(tether, arrival, wide)
+    assert reg is not None
+    assert reg.pose[0] == pytest.approx(truth[0], abs=0.1)
+    assert reg.pose[1] == pytest.approx(truth[1], abs=0.1)
