@@ -66,6 +66,40 @@ def interpolate_truth(
     return pos, wrap(np.interp(t, ts, yaw))
 
 
+def _aligned(
+    stamps_ns: ArrayLike,
+    est_xyz: ArrayLike,
+    est_yaw: ArrayLike,
+    truth_stamps_ns: ArrayLike,
+    truth_xyz: ArrayLike,
+    truth_yaw: ArrayLike,
+    covariance_xy_yaw: ArrayLike | None,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray | None]:
+    """The estimates inside the ground truth's span: their positions, the true ones,
+    the (x, y, yaw) errors (yaw on the circle) and the covariances (or None)."""
+    t = np.asarray(stamps_ns, dtype=np.float64)
+    if t.ndim != 1 or t.size < 2:
+        raise InvalidInputError("need at least two estimates", field="stamps_ns")
+    n = t.size
+    xyz = _column(est_xyz, n, "est_xyz", 3)
+    yaw = _column(est_yaw, n, "est_yaw")
+    cov = None
+    if covariance_xy_yaw is not None:
+        cov = np.asarray(covariance_xy_yaw, dtype=np.float64)
+        if cov.shape != (n, 3, 3):
+            raise InvalidInputError("covariance must be (N, 3, 3)", field="covariance_xy_yaw")
+    ts = np.asarray(truth_stamps_ns, dtype=np.float64)
+    inside = (t >= ts[0]) & (t <= ts[-1])
+    if np.count_nonzero(inside) < 2:
+        raise InvalidInputError("the estimate does not overlap ground truth", field="stamps_ns")
+    xyz = xyz[inside]
+    g_xyz, g_yaw = interpolate_truth(t[inside], truth_stamps_ns, truth_xyz, truth_yaw)
+    e = np.stack(
+        [xyz[:, 0] - g_xyz[:, 0], xyz[:, 1] - g_xyz[:, 1], wrap(yaw[inside] - g_yaw)], axis=1
+    )
+    return t[inside], xyz, g_xyz, e, (None if cov is None else cov[inside])
+
+
 def trajectory_metrics(
     stamps_ns: ArrayLike,
     est_xyz: ArrayLike,
@@ -76,20 +110,11 @@ def trajectory_metrics(
     covariance_xy_yaw: ArrayLike | None = None,
 ) -> dict[str, float | None]:
     """The figures of the module docstring for one estimated trajectory."""
-    t = np.asarray(stamps_ns, dtype=np.float64)
-    if t.ndim != 1 or t.size < 2:
-        raise InvalidInputError("need at least two estimates", field="stamps_ns")
-    n = t.size
-    xyz = _column(est_xyz, n, "est_xyz", 3)
-    yaw = _column(est_yaw, n, "est_yaw")
-    ts = np.asarray(truth_stamps_ns, dtype=np.float64)
-    inside = (t >= ts[0]) & (t <= ts[-1])
-    if np.count_nonzero(inside) < 2:
-        raise InvalidInputError("the estimate does not overlap ground truth", field="stamps_ns")
-    t, xyz, yaw = t[inside], xyz[inside], yaw[inside]
-    g_xyz, g_yaw = interpolate_truth(t, truth_stamps_ns, truth_xyz, truth_yaw)
-    err_xy = np.linalg.norm(xyz[:, :2] - g_xyz[:, :2], axis=1)
-    err_yaw = wrap(yaw - g_yaw)
+    t, xyz, g_xyz, e, cov = _aligned(
+        stamps_ns, est_xyz, est_yaw, truth_stamps_ns, truth_xyz, truth_yaw, covariance_xy_yaw
+    )
+    err_xy = np.linalg.norm(e[:, :2], axis=1)
+    err_yaw = e[:, 2]
     dist = float(np.sum(np.linalg.norm(np.diff(g_xyz, axis=0), axis=1)))
     out: dict[str, float | None] = {
         "distance_travelled_m": dist,
@@ -104,12 +129,7 @@ def trajectory_metrics(
         "nees_within_bounds_fraction": None,
         "samples": float(t.size),
     }
-    if covariance_xy_yaw is not None:
-        cov = np.asarray(covariance_xy_yaw, dtype=np.float64)
-        if cov.shape != (n, 3, 3):
-            raise InvalidInputError("covariance must be (N, 3, 3)", field="covariance_xy_yaw")
-        cov = cov[inside]
-        e = np.stack([xyz[:, 0] - g_xyz[:, 0], xyz[:, 1] - g_xyz[:, 1], err_yaw], axis=1)
+    if cov is not None:
         v = nees(e, cov)
         lo, hi = nees_bounds(3)
         out["nees_within_bounds_fraction"] = _share(np.isfinite(v) & (v >= lo) & (v <= hi))
@@ -128,25 +148,11 @@ def nees_series(
     truth_yaw: ArrayLike,
 ) -> FloatArray:
     """The NEES over (x, y, yaw) at each estimate inside the ground truth's span."""
-    t = np.asarray(stamps_ns, dtype=np.float64)
-    n = t.size
-    xyz = _column(est_xyz, n, "est_xyz", 3)
-    yaw = _column(est_yaw, n, "est_yaw")
-    cov = np.asarray(covariance_xy_yaw, dtype=np.float64)
-    if cov.shape != (n, 3, 3):
-        raise InvalidInputError("covariance must be (N, 3, 3)", field="covariance_xy_yaw")
-    ts = np.asarray(truth_stamps_ns, dtype=np.float64)
-    inside = (t >= ts[0]) & (t <= ts[-1])
-    g_xyz, g_yaw = interpolate_truth(t[inside], truth_stamps_ns, truth_xyz, truth_yaw)
-    e = np.stack(
-        [
-            xyz[inside, 0] - g_xyz[:, 0],
-            xyz[inside, 1] - g_xyz[:, 1],
-            wrap(yaw[inside] - g_yaw),
-        ],
-        axis=1,
+    _, _, _, e, cov = _aligned(
+        stamps_ns, est_xyz, est_yaw, truth_stamps_ns, truth_xyz, truth_yaw, covariance_xy_yaw
     )
-    return nees(e, cov[inside])
+    assert cov is not None
+    return nees(e, cov)
 
 
 def nees_bounds(dof: int, level: float = 0.95, runs: int = 1) -> tuple[float, float]:
