@@ -483,8 +483,8 @@ def _record(track: NavigationTrack, nav: NavigationFilter) -> None:
 # Measured over the bench's 7 runs: NEES in bounds 77-96 % with the mission prior;
 # every other figure unchanged.
 EVALUATION_START = {"position_m": 1e-3, "yaw_rad": 1e-4}
-EVALUATION_START_AT_REST = {"velocity_mps": 0.02}
-AT_REST_MPS = 0.02
+AT_REST_MPS = 0.02  # a recording whose first true speed is below this starts at rest
+EVALUATION_START_AT_REST = {"velocity_mps": AT_REST_MPS}
 
 
 def evaluation_config(
