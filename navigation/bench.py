@@ -4,7 +4,12 @@ the drift campaign over seeded runs in procedural mines and caves.
 Figures, measured in one run:
 
 * ``ekf_predict_us``, ``ekf_update_depth_us``, ``ekf_update_relative_pose_us`` - median
-  wall time of one filter step (targets: updates at most 50 us);
+  wall time of one filter step through the public methods, validation, gate and
+  late-measurement log included (targets: updates at most 50 us);
+* ``filterpy_update_depth_us``, ``filterpy_update_relative_pose_us`` and
+  ``ekf_update_vs_filterpy`` - the same-run baseline: filterpy's bare textbook update
+  on the same state sizes, and the filter's cost as a ratio of it (absolute times vary
+  two- to three-fold between these shared machines; the ratio much less);
 * ``scan_registration_ms`` - median wall time of one registration of a
   horizontal-sonar turn against the local map of the turns before it, as the pipeline
   makes it, from a simulated run (target at most 100 ms);
@@ -82,6 +87,31 @@ def ekf_step_costs(n: int = 2000) -> dict[str, float]:
         "ekf_update_depth_us": upd,
         "ekf_update_relative_pose_us": rel,
     }
+
+
+def filterpy_update_costs(n: int = 2000) -> dict[str, float]:
+    """The same-run baseline: filterpy's own ``ExtendedKalmanFilter.update`` (its
+    textbook Joseph form on the full state, no gate, no late-measurement log) for a
+    depth on the 9-entry state and a relative pose on a state with two clones (15), the
+    sizes :func:`ekf_step_costs` times. Absolute microseconds vary with the machine;
+    the ratio of the two does much less."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from navigation.models import depth_jacobian, relative_pose_jacobians
+
+    def timed(dim_x: int, H: np.ndarray, R: np.ndarray) -> float:
+        kf = ExtendedKalmanFilter(dim_x=dim_x, dim_z=H.shape[0])
+        kf.P = np.eye(dim_x)
+        z = np.zeros((H.shape[0], 1))
+        hx = np.zeros((H.shape[0], 1))
+        return _median_us(lambda: kf.update(z, lambda _x: H, lambda _x: hx, R=R), n)
+
+    depth_us = timed(9, depth_jacobian(), np.array([[1e-4]]))
+    H_rel = np.zeros((3, 15))
+    Ja, Jb = relative_pose_jacobians(np.zeros(3), np.array([1.0, 0.2, 0.1]))
+    H_rel[:, 9:12], H_rel[:, 12:15] = Ja, Jb
+    rel_us = timed(15, H_rel, np.diag([0.01, 0.01, 1e-4]))
+    return {"filterpy_update_depth_us": depth_us, "filterpy_update_relative_pose_us": rel_us}
 
 
 def registration_cost(log: Path, pairs: int = 40) -> float:
@@ -183,7 +213,16 @@ def run_navigation_bench(
 
     worlds = _worlds(quick)
     run_m = 120.0 if quick else RUN_M
-    result: dict[str, Any] = {**ekf_step_costs(500 if quick else 2000), "campaign": {}}
+    steps = 500 if quick else 2000
+    result: dict[str, Any] = {
+        **ekf_step_costs(steps),
+        **filterpy_update_costs(steps),
+        "campaign": {},
+    }
+    result["ekf_update_vs_filterpy"] = {
+        kind: result[f"ekf_update_{kind}_us"] / result[f"filterpy_update_{kind}_us"]
+        for kind in ("depth", "relative_pose")
+    }
     series: list[np.ndarray] = []
     progress.start("navigation campaign", len(worlds))
     with tempfile.TemporaryDirectory() as tmp:
@@ -243,7 +282,9 @@ def run_navigation_bench(
 def format_navigation_table(r: dict[str, Any]) -> str:
     lines = [
         f"EKF predict {r['ekf_predict_us']:.1f} us, depth update {r['ekf_update_depth_us']:.1f} "
-        f"us, relative-pose update {r['ekf_update_relative_pose_us']:.1f} us; scan "
+        f"us, relative-pose update {r['ekf_update_relative_pose_us']:.1f} us (filterpy's bare "
+        f"update in this run: {r['filterpy_update_depth_us']:.1f} and "
+        f"{r['filterpy_update_relative_pose_us']:.1f} us); scan "
         f"registration {r.get('scan_registration_ms', float('nan')):.1f} ms, 3-D registration "
         f"onto the profiles {r.get('profile_registration_ms', float('nan')):.1f} ms",
         f"{'run':<12}{'estimator':<16}{'distance m':>11}{'drift %':>9}{'ATE m':>8}"

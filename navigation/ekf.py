@@ -1,15 +1,17 @@
 """The navigation filter: an EKF fusing the gyro, pressure depth, tilt and relative poses.
 
 :class:`NavigationFilter` is a typed wrapper around filterpy's
-``ExtendedKalmanFilter``: filterpy holds x (always an (n, 1) column) and P, its
+``ExtendedKalmanFilter``: filterpy holds x (always an (n, 1) column) and P, and its
 ``predict`` propagates P with the Jacobian of :mod:`navigation.models` (``predict_x``
-is overridden to install the nonlinear prediction) and its Joseph-form ``update``
-applies every measurement. What the wrapper adds:
+is overridden to install the nonlinear prediction). Measurements are applied by the
+wrapper's own update, the Joseph form reduced to the columns a measurement touches and
+computed with few numpy calls (see ``NavigationFilter._kalman_update``; the tests check
+it against the dense textbook form on the full state). What the wrapper adds:
 
 * **Validation.** NaN or infinite readings, out-of-order IMU stamps and malformed
   covariances are rejected and counted, never applied, so the estimate never turns
-  NaN. Measurement vectors are reshaped to columns before filterpy sees them (filterpy
-  turns the state into a matrix when handed a 1-D ``z``).
+  NaN. Measurements are taken as plain floats, so no 1-D ``z`` ever reaches filterpy
+  (which turns the state into a matrix when handed one).
 * **Gates.** Each measurement's squared Mahalanobis distance ``y' S^-1 y`` is compared
   with the chi-square quantile of its dimension (``FilterConfig.gates``); outliers
   are rejected and counted in :attr:`NavigationFilter.stats`.
@@ -33,7 +35,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right, insort
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Literal, NamedTuple
@@ -61,7 +63,7 @@ from navigation.models import (
     propagate,
     relative_pose,
     relative_pose_jacobians,
-    relative_pose_residual,
+    relative_pose_linearised,
     wrap_angle,
 )
 
@@ -322,16 +324,88 @@ class _Drop(_Event):
 class _RelPose(_Event):
     clone_a: int
     clone_b: int | None
-    z: FloatArray  # (3, 1)
-    R: FloatArray  # (3, 3)
+    z: tuple[float, float, float]
+    R: FloatArray  # (3, 3), symmetric
     outcome: Outcome | None = field(default=None, init=False)
 
 
 @dataclass(slots=True, eq=False)
 class _PoseFix(_Event):
-    z: FloatArray  # (3, 1)
-    R: FloatArray  # (3, 3)
+    z: tuple[float, float, float]
+    R: FloatArray  # (3, 3), symmetric
     outcome: Outcome | None = field(default=None, init=False)
+
+
+def _finite_triple(z: FloatArray) -> tuple[float, float, float] | None:
+    """A (3,) or (3, 1) vector as three floats, or None when one is not finite."""
+    a, b, c = z.reshape(-1).tolist()
+    if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+        return (a, b, c)
+    return None
+
+
+def _covariance3(R: FloatArray, *, symmetric: bool) -> FloatArray | None:
+    """``R`` symmetrised if it is a finite positive-definite 3x3 covariance, else None.
+
+    With ``symmetric`` it must already be symmetric to 1e-9 of its largest entry
+    (otherwise the lower triangle is what counts). Positive definiteness is checked by
+    a Cholesky factorisation, in plain floats.
+    """
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    values = (a, b, c, d, e, f, g, h, i)
+    if not math.isfinite(math.fsum(map(abs, values))):
+        return None
+    if symmetric and max(abs(b - d), abs(c - g), abs(f - h)) > 1e-9 * max(map(abs, values)):
+        return None
+    exact = b == d and c == g and f == h
+    if not exact:
+        b = d = 0.5 * (b + d)
+        c = g = 0.5 * (c + g)
+        f = h = 0.5 * (f + h)
+    S = [[a, b, c], [d, e, f], [g, h, i]]
+    if _inverse_cholesky(S) is None:
+        return None
+    return R.copy() if exact else np.array(S)
+
+
+def _inverse_cholesky(S: list[list[float]]) -> list[list[float]] | None:
+    """``L^-1`` for the Cholesky factor ``S = L L'`` of a symmetric 1x1 or 3x3 matrix.
+
+    Plain floats (numpy's per-call overhead is most of the cost at these sizes); the
+    lower triangle of ``S`` is used. None when ``S`` is not positive definite. Larger
+    matrices go to numpy. ``L^-1`` whitens: ``L^-1 y`` has unit covariance when
+    ``y``'s is ``S``, so ``|L^-1 y|^2`` is ``y' S^-1 y``.
+    """
+    m = len(S)
+    if m == 1:
+        s = S[0][0]
+        return [[1.0 / math.sqrt(s)]] if 0.0 < s < math.inf else None
+    if m == 3:
+        (a, _, _), (b, e, _), (c, f, i) = S
+        if not 0.0 < a < math.inf:
+            return None
+        l00 = math.sqrt(a)
+        l10, l20 = b / l00, c / l00
+        d11 = e - l10 * l10
+        if not 0.0 < d11 < math.inf:
+            return None
+        l11 = math.sqrt(d11)
+        l21 = (f - l20 * l10) / l11
+        d22 = i - l20 * l20 - l21 * l21
+        if not 0.0 < d22 < math.inf:
+            return None
+        m00, m11, m22 = 1.0 / l00, 1.0 / l11, 1.0 / math.sqrt(d22)
+        m10 = -l10 * m00 * m11
+        m21 = -l21 * m11 * m22
+        m20 = -(l20 * m00 + l21 * m10) * m22
+        return [[m00, 0.0, 0.0], [m10, m11, 0.0], [m20, m21, m22]]
+    S_arr = np.array(S)
+    try:
+        L = np.linalg.cholesky(S_arr)
+    except np.linalg.LinAlgError:
+        return None
+    out: list[list[float]] = np.linalg.inv(L).tolist()
+    return out
 
 
 def _key_of(event: _Event) -> EventKey:
@@ -706,21 +780,11 @@ class NavigationFilter:
                 raise NavigationInputError("no such clone", field="clone", value=clone)
         if clone_a == clone_b:
             raise NavigationInputError("a relative pose needs two different poses")
-        if not (np.all(np.isfinite(zz)) and np.all(np.isfinite(RR))):
+        z3 = _finite_triple(zz)
+        R3 = _covariance3(RR, symmetric=True)
+        if z3 is None or R3 is None:
             return self._count("relative_pose", Outcome.REJECTED_INVALID)
-        if np.abs(RR - RR.T).max() > 1e-9 * np.abs(RR).max():
-            return self._count("relative_pose", Outcome.REJECTED_INVALID)
-        try:
-            np.linalg.cholesky(RR)
-        except np.linalg.LinAlgError:
-            return self._count("relative_pose", Outcome.REJECTED_INVALID)
-        event = _RelPose(
-            (self._events[-1].key[0], 1, self._next_seq()),
-            clone_a,
-            clone_b,
-            zz.reshape(3, 1).copy(),
-            0.5 * (RR + RR.T),
-        )
+        event = _RelPose((self._events[-1].key[0], 1, self._next_seq()), clone_a, clone_b, z3, R3)
         self._append(event)
         assert event.outcome is not None
         return event.outcome
@@ -742,17 +806,11 @@ class NavigationFilter:
             raise NavigationInputError("z must be (3,) or (3, 1)", field="z", value=zz.shape)
         if RR.shape != (3, 3):
             raise NavigationInputError("R must be 3x3", field="R", value=RR.shape)
-        if not (np.all(np.isfinite(zz)) and np.all(np.isfinite(RR))):
+        z3 = _finite_triple(zz)
+        R3 = _covariance3(RR, symmetric=False)
+        if z3 is None or R3 is None:
             return self._count("pose_fix", Outcome.REJECTED_INVALID)
-        try:
-            np.linalg.cholesky(0.5 * (RR + RR.T))
-        except np.linalg.LinAlgError:
-            return self._count("pose_fix", Outcome.REJECTED_INVALID)
-        event = _PoseFix(
-            (self._events[-1].key[0], 1, self._next_seq()),
-            zz.reshape(3, 1).copy(),
-            0.5 * (RR + RR.T),
-        )
+        event = _PoseFix((self._events[-1].key[0], 1, self._next_seq()), z3, R3)
         self._append(event)
         assert event.outcome is not None
         return event.outcome
@@ -950,56 +1008,65 @@ class NavigationFilter:
 
     def _kalman_update(
         self,
-        z: FloatArray,
-        hx: FloatArray,
+        y: Sequence[float],
         H: FloatArray,
         R: FloatArray,
         threshold: float | None,
-        residual: Callable[[FloatArray, FloatArray], FloatArray],
-        cols: Sequence[int] | None = None,
+        cols: list[int],
     ) -> Outcome:
-        """Gate, then the Joseph-form update; z and hx are (m, 1) columns.
+        """Gate, then update with the innovation ``y`` (m floats, angles wrapped).
 
-        ``H`` is the measurement Jacobian, (m, n); or, with ``cols``, only its columns
-        ``cols`` (m, len(cols)), the rest being zero (a relative pose touches 6 of the
-        state's columns, a depth 1). The Joseph form
-        ``(I - KH) P (I - KH)' + K R K'`` is formed, exactly, as
-        ``P - K (PH')' - (PH') K' + K S K'``: the same matrix for any gain, with
-        products of rank m instead of n x n ones (an update is a few dozen
-        microseconds of numpy calls, and most of them were the big products).
+        ``H`` holds the measurement Jacobian's columns ``cols`` (m, len(cols)); the
+        others are zero (a relative pose touches 6 of the state's columns, a depth 1).
+        With the optimal gain ``K = P H' S^-1`` the Joseph form
+        ``(I - KH) P (I - KH)' + K R K'`` equals ``P - K S K'`` exactly: with
+        ``S = L L'`` that is ``P - G G'``, ``G = P H' L^-T``, a product of rank m formed
+        from the touched columns alone; it is symmetrised, and the test suite checks it
+        against the dense textbook form. ``S`` (1x1 or 3x3) is factored in plain
+        floats: at these sizes an update is the overhead of its numpy calls, not
+        arithmetic, so there are few of them.
         """
         kf = self._kf
-        m = z.shape[0]
-        n = kf.dim_x
-        width = n if cols is None else len(cols)
-        if z.shape != (m, 1) or hx.shape != (m, 1) or H.shape != (m, width):
-            raise NavigationError(f"update shapes z {z.shape}, hx {hx.shape}, H {H.shape}")
-        x_old: FloatArray = kf.x
+        m = len(y)
         P_old: FloatArray = kf.P
-        y = residual(z, hx)
-        PHt = P_old @ H.T if cols is None else P_old[:, cols] @ H.T
-        S = (H @ PHt if cols is None else H @ PHt[cols, :]) + R
-        try:
-            S_inv = np.linalg.inv(S)
-        except np.linalg.LinAlgError:
-            self._numerical_faults += 1
-            return Outcome.REJECTED_INVALID
-        if threshold is not None:
-            d2 = float((y.T @ S_inv @ y)[0, 0])
-            if not d2 <= threshold:  # NaN fails too
+        if H.shape[0] != m:
+            raise NavigationError(f"update shapes y {m}, H {H.shape}")
+        if m == 1 and len(cols) == 1:  # one column: P H' is a column of P, scaled
+            c = cols[0]
+            h = float(H[0, 0])
+            s = h * h * float(P_old[c, c]) + float(R[0, 0])
+            if not 0.0 < s < math.inf:
+                self._numerical_faults += 1
+                return Outcome.REJECTED_INVALID
+            root = math.sqrt(s)
+            u0 = y[0] / root
+            if threshold is not None and not u0 * u0 <= threshold:  # NaN fails too
                 return Outcome.REJECTED_GATE
-        K = PHt @ S_inv
-        A = K @ PHt.T
-        P_new = P_old - A - A.T + (K @ S) @ K.T
-        x_new = x_old + K @ y
-        x_new[YAW, 0] = wrap_angle(float(x_new[YAW, 0]))
-        for j in range(len(self._clones)):
-            k = N_STATE + 3 * j + 2
-            x_new[k, 0] = wrap_angle(float(x_new[k, 0]))
-        P_sym = 0.5 * (P_new + P_new.T)
-        if x_new.shape != x_old.shape or not (
-            np.isfinite(P_sym).all() and np.isfinite(x_new).all()
-        ):
+            G = P_old[:, c : c + 1] * (h / root)
+            x_new: FloatArray = kf.x + G * u0
+        else:
+            PHt = P_old.take(cols, axis=1) @ H.T  # (take: a third of fancy indexing's cost)
+            S = H @ PHt.take(cols, axis=0) + R
+            W = _inverse_cholesky(S.tolist())  # S = L L', W = L^-1
+            if W is None:
+                self._numerical_faults += 1
+                return Outcome.REJECTED_INVALID
+            u = [sum(W[i][j] * y[j] for j in range(i + 1)) for i in range(m)]  # whitened y
+            if threshold is not None:
+                d2 = sum(v * v for v in u)  # y' S^-1 y
+                if not d2 <= threshold:  # NaN fails too
+                    return Outcome.REJECTED_GATE
+            # K = P H' S^-1 = G L^-1 with G = P H' L^-T, so K y = G u and K S K' = G G'
+            G = PHt @ np.array(W).T
+            x_new = kf.x + G @ np.array(u).reshape(m, 1)
+        P_new = P_old - G @ G.T
+        P_sym = (P_new + P_new.T) * 0.5
+        flat = x_new.reshape(-1)
+        for k in (YAW, *range(N_STATE + 2, flat.shape[0], 3)):  # yaw, then the clones'
+            v = float(flat[k])
+            if not -math.pi <= v < math.pi:
+                flat[k] = wrap_angle(v)
+        if not math.isfinite(float(P_sym.sum()) + float(flat.sum())):
             self._numerical_faults += 1
             return Outcome.REJECTED_INVALID
         # the state stays in filterpy's container
@@ -1009,32 +1076,31 @@ class NavigationFilter:
 
     def _update_depth(self, depth_m: float) -> Outcome:
         x: FloatArray = self._kf.x
-        z = np.array([[depth_m]])
-        hx = np.array([[-float(x[Z, 0])]])
-        return self._kalman_update(
-            z, hx, self._depth_H, self._depth_R, self._gate_depth, np.subtract, _DEPTH_COLS
-        )
+        y = (depth_m + float(x[Z, 0]),)  # h(x) = -z
+        return self._kalman_update(y, self._depth_H, self._depth_R, self._gate_depth, _DEPTH_COLS)
 
     def _update_relative(self, event: _RelPose) -> Outcome:
         ia = self._pose_columns(event.clone_a)
         ib = _POSE if event.clone_b is None else self._pose_columns(event.clone_b)
         if ia is None or ib is None:
             return Outcome.REJECTED_INVALID
-        x: FloatArray = self._kf.x
-        pa, pb = x[ia, 0], x[ib, 0]
-        hx = relative_pose(pa, pb).reshape(3, 1)
-        Ja, Jb = relative_pose_jacobians(pa, pb)
-        H = np.concatenate([Ja, Jb], axis=1)  # the columns of pose a, then pose b
-        return self._kalman_update(
-            event.z, hx, H, event.R, self._gate_rel, relative_pose_residual, ia + ib
-        )
+        flat: FloatArray = self._kf.x.reshape(-1)
+        pa = (float(flat[ia[0]]), float(flat[ia[1]]), float(flat[ia[2]]))
+        pb = (float(flat[ib[0]]), float(flat[ib[1]]), float(flat[ib[2]]))
+        h, J = relative_pose_linearised(pa, pb)  # J: the columns of pose a, then pose b
+        z = event.z
+        y = (z[0] - h[0], z[1] - h[1], wrap_angle(z[2] - h[2]))
+        return self._kalman_update(y, np.array(J), event.R, self._gate_rel, ia + ib)
 
     def _update_fix(self, event: _PoseFix) -> Outcome:
-        x: FloatArray = self._kf.x
-        hx = x[_POSE, :].copy()
-        return self._kalman_update(
-            event.z, hx, _EYE3, event.R, self._gate_fix, relative_pose_residual, _POSE
+        flat: FloatArray = self._kf.x.reshape(-1)
+        z = event.z
+        y = (
+            z[0] - float(flat[_POSE[0]]),
+            z[1] - float(flat[_POSE[1]]),
+            wrap_angle(z[2] - float(flat[_POSE[2]])),
         )
+        return self._kalman_update(y, _EYE3, event.R, self._gate_fix, _POSE)
 
     def _pose_columns(self, clone_id: int | None) -> list[int] | None:
         if clone_id is None:

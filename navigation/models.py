@@ -345,8 +345,24 @@ def relative_pose_jacobians(
     return Ja, Jb
 
 
-def relative_pose_residual(z: FloatArray, predicted: FloatArray) -> FloatArray:
-    """``z - predicted`` with the yaw entry (the last) wrapped; any shape (3,) or (3, 1)."""
-    y: FloatArray = np.subtract(z, predicted)
-    y.flat[2] = wrap_angle(float(y.flat[2]))
-    return y
+def relative_pose_linearised(
+    pose_a: tuple[float, float, float], pose_b: tuple[float, float, float]
+) -> tuple[tuple[float, float, float], list[list[float]]]:
+    """:func:`relative_pose` and its Jacobian ``[J_a | J_b]`` (3x6), in plain floats.
+
+    The filter's update calls this (numpy's per-call overhead on 3-vectors is most of
+    the cost); the test suite checks it against the two array functions.
+    """
+    ax, ay, ayaw = pose_a
+    bx, by, byaw = pose_b
+    ca, sa = math.cos(ayaw), math.sin(ayaw)
+    ex, ey = bx - ax, by - ay
+    dx = ca * ex + sa * ey
+    dy = -sa * ex + ca * ey
+    h = (dx, dy, wrap_angle(byaw - ayaw))
+    J = [
+        [-ca, -sa, dy, ca, sa, 0.0],
+        [sa, -ca, -dx, -sa, ca, 0.0],
+        [0.0, 0.0, -1.0, 0.0, 0.0, 1.0],
+    ]
+    return h, J

@@ -19,6 +19,8 @@ from navigation.ekf import (
     InitialUncertainty,
     NavigationFilter,
     Outcome,
+    _covariance3,
+    _inverse_cholesky,
     depth_sigma_m,
 )
 from navigation.errors import NavigationInputError
@@ -42,6 +44,7 @@ from navigation.models import (
     process_noise,
     relative_pose,
     relative_pose_jacobians,
+    relative_pose_linearised,
     wrap_angle,
 )
 
@@ -129,6 +132,47 @@ def test_relative_pose_jacobians_match_central_differences() -> None:
         np.testing.assert_allclose(
             Jb, central_jacobian(partial(relative_pose, a), b, (2,)), atol=1e-7
         )
+
+
+def test_the_plain_float_linearisation_is_the_array_functions() -> None:
+    rng = np.random.default_rng(14)
+    for _ in range(50):
+        a = (*rng.uniform(-20, 20, 2).tolist(), float(rng.uniform(-3.1, 3.1)))
+        b = (*rng.uniform(-20, 20, 2).tolist(), float(rng.uniform(-3.1, 3.1)))
+        h, J = relative_pose_linearised(a, b)
+        Ja, Jb = relative_pose_jacobians(np.array(a), np.array(b))
+        np.testing.assert_array_equal(h, relative_pose(np.array(a), np.array(b)))
+        np.testing.assert_array_equal(np.array(J), np.concatenate([Ja, Jb], axis=1))
+
+
+def test_the_plain_float_cholesky_whitens_and_refuses_what_is_not_positive_definite() -> None:
+    rng = np.random.default_rng(15)
+    for m in (1, 3, 4):
+        for _ in range(30):
+            A = rng.normal(size=(m, m))
+            S = A @ A.T + 1e-3 * np.eye(m)
+            W = _inverse_cholesky(S.tolist())
+            assert W is not None
+            W_arr = np.array(W)
+            np.testing.assert_allclose(W_arr @ S @ W_arr.T, np.eye(m), atol=1e-9)
+            assert np.allclose(np.triu(W_arr, 1), 0.0)  # lower triangular
+    for bad in (
+        [[0.0]],
+        [[-1.0]],
+        [[math.nan]],
+        [[math.inf]],
+        [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]],  # indefinite
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 1.0], [0.0, 1.0, 1.0]],  # singular
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, math.nan]],
+    ):
+        assert _inverse_cholesky(bad) is None, bad
+        if len(bad) == 3:
+            assert _covariance3(np.array(bad), symmetric=False) is None
+    tilted = np.array([[2e-3, 4e-4, 1e-5], [4e-4 + 1e-10, 1e-3, -2e-5], [1e-5, -2e-5, 3e-5]])
+    assert _covariance3(tilted, symmetric=True) is None  # asymmetric beyond 1e-9
+    fixed = _covariance3(tilted, symmetric=False)
+    assert fixed is not None
+    np.testing.assert_array_equal(fixed, fixed.T)
 
 
 def test_depth_jacobian_matches_central_differences() -> None:
