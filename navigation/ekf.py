@@ -79,6 +79,7 @@ _PRUNE_CHUNK = 64
 _POSE = list(POSE_INDICES)
 _DEPTH_COLS = [Z]  # the only column of the state a depth reading depends on
 _EYE3 = np.eye(3)
+_FIX_ANCHOR_H = np.hstack([_EYE3, _EYE3])  # a fix against an anchor: the pose plus it
 
 
 def depth_sigma_m(pressure: PressureConfig) -> float:
@@ -333,7 +334,20 @@ class _RelPose(_Event):
 class _PoseFix(_Event):
     z: tuple[float, float, float]
     R: FloatArray  # (3, 3), symmetric
+    anchor: int | None = None
     outcome: Outcome | None = field(default=None, init=False)
+
+
+@dataclass(slots=True, eq=False)
+class _Anchor(_Event):
+    clone_id: int
+    covariance: FloatArray  # (3, 3)
+
+
+@dataclass(slots=True, eq=False)
+class _Inflate(_Event):
+    clone_id: int
+    Q: FloatArray  # (3, 3), positive semi-definite
 
 
 def _finite_triple(z: FloatArray) -> tuple[float, float, float] | None:
@@ -483,7 +497,8 @@ class NavigationFilter:
         self._kf = _container(x.reshape(N_STATE, 1), P0)
 
         self._t: int | None = None
-        self._clones: list[tuple[int, int]] = []
+        self._clones: list[tuple[int, int]] = []  # pose clones and anchors, in state order
+        self._anchor_ids: set[int] = set()  # ids are never reused: once an anchor, always
         self._tilt: tuple[float, float] = (0.0, 0.0)
         self._last_gyro: tuple[float, float, float] | None = None
         self._command: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -526,7 +541,13 @@ class NavigationFilter:
 
     @property
     def clone_ids(self) -> tuple[int, ...]:
+        """The ids of the 3-entry blocks after the core state, in state order: pose
+        clones and anchors (:meth:`add_anchor`) alike."""
         return tuple(c for c, _ in self._clones)
+
+    @property
+    def anchor_ids(self) -> tuple[int, ...]:
+        return tuple(c for c, _ in self._clones if c in self._anchor_ids)
 
     @property
     def pending(self) -> int:
@@ -730,9 +751,10 @@ class NavigationFilter:
                 field="stamp_ns",
                 value=stamp,
             )
-        if len(self._clones) >= self.config.max_clones:
+        clones = sum(1 for c, _ in self._clones if c not in self._anchor_ids)
+        if clones >= self.config.max_clones:
             raise NavigationInputError(
-                f"already {len(self._clones)} clones (max_clones); drop one first",
+                f"already {clones} clones (max_clones); drop one first",
                 field="max_clones",
             )
         clone_id = self._next_clone_id
@@ -740,6 +762,52 @@ class NavigationFilter:
         event = _Clone((stamp, 1, self._next_seq()), clone_id)
         self._place(event)
         return clone_id
+
+    def add_anchor(self, covariance: ArrayLike) -> int:
+        """Append an anchor: the shared error (x, y, yaw) of a set of stored poses.
+
+        Poses stored on one pass (the landmarks of a tunnel, placed by the filter as it
+        drove the tunnel first) carry one error between them: the filter's own error
+        at the time, which drifts only slowly along the pass. Fixes against several of
+        them are not independent. Applied as independent fixes (:meth:`update_pose`
+        with the stored pose's covariance in ``R``), the shared error is counted once
+        per fix and the filter ends up certain of a position that is wrong by it.
+        An anchor is that error as a state: it enters with zero mean, ``covariance``
+        (3x3; the stored poses' own) and no correlation with the rest, and a fix given
+        with ``anchor=`` measures the pose plus it. The first such fix is the plain
+        fix; the next ones learn only what is new in them, through the correlation the
+        first one made. :meth:`inflate_anchor` adds what the error drifts between two
+        stored poses; :meth:`drop_clone` removes an anchor. Anchors do not count
+        against ``max_clones``. Returns its id.
+        """
+        if not self._events:
+            raise NavigationInputError("the filter has not started (no IMU sample yet)")
+        cov = np.asarray(covariance, dtype=np.float64)
+        if cov.shape != (3, 3):
+            raise NavigationInputError("covariance must be 3x3", field="covariance")
+        C = _covariance3(cov, symmetric=False)
+        if C is None:
+            raise NavigationInputError(
+                "covariance must be finite and positive definite", field="covariance"
+            )
+        anchor_id = self._next_clone_id
+        self._next_clone_id += 1
+        self._anchor_ids.add(anchor_id)
+        self._append(_Anchor((self._events[-1].key[0], 1, self._next_seq()), anchor_id, C))
+        return anchor_id
+
+    def inflate_anchor(self, anchor_id: int, Q: ArrayLike) -> None:
+        """Add ``Q`` (3x3, positive semi-definite) to an anchor's covariance: the error
+        the stored poses gain between the one used last and the next (a random walk)."""
+        if anchor_id not in self._anchor_ids or self._pose_columns(anchor_id) is None:
+            raise NavigationInputError("no such anchor", field="anchor_id", value=anchor_id)
+        QQ = np.asarray(Q, dtype=np.float64)
+        if QQ.shape != (3, 3) or not np.all(np.isfinite(QQ)):
+            raise NavigationInputError("Q must be a finite 3x3 matrix", field="Q")
+        QQ = 0.5 * (QQ + QQ.T)
+        if np.linalg.eigvalsh(QQ).min() < -1e-12 * max(1.0, float(np.abs(QQ).max())):
+            raise NavigationInputError("Q must be positive semi-definite", field="Q")
+        self._append(_Inflate((self._events[-1].key[0], 1, self._next_seq()), anchor_id, QQ))
 
     def update_relative_pose(
         self, clone_a: int, clone_b: int | None, z: ArrayLike, R: ArrayLike
@@ -789,7 +857,7 @@ class NavigationFilter:
         assert event.outcome is not None
         return event.outcome
 
-    def update_pose(self, z: ArrayLike, R: ArrayLike) -> Outcome:
+    def update_pose(self, z: ArrayLike, R: ArrayLike, anchor: int | None = None) -> Outcome:
         """Apply an absolute planar pose fix ``z`` = (x, y, yaw) with covariance ``R``, now.
 
         This is how a recognised place corrects the estimate: the place's stored pose
@@ -797,6 +865,10 @@ class NavigationFilter:
         own uncertainty as well as the offset's (the filter keeps no cross-covariance
         with poses it no longer holds, so an ``R`` of the offset alone would claim the
         place is known exactly). Gated like every other update (``gates.pose_fix``).
+
+        With ``anchor`` (:meth:`add_anchor`) the stored pose's error is that anchor's
+        state instead: ``z`` measures the pose plus the anchor, and ``R`` is the
+        offset's alone.
         """
         if not self._events:
             raise NavigationInputError("the filter has not started (no IMU sample yet)")
@@ -806,17 +878,21 @@ class NavigationFilter:
             raise NavigationInputError("z must be (3,) or (3, 1)", field="z", value=zz.shape)
         if RR.shape != (3, 3):
             raise NavigationInputError("R must be 3x3", field="R", value=RR.shape)
+        if anchor is not None and (
+            anchor not in self._anchor_ids or self._pose_columns(anchor) is None
+        ):
+            raise NavigationInputError("no such anchor", field="anchor", value=anchor)
         z3 = _finite_triple(zz)
         R3 = _covariance3(RR, symmetric=False)
         if z3 is None or R3 is None:
             return self._count("pose_fix", Outcome.REJECTED_INVALID)
-        event = _PoseFix((self._events[-1].key[0], 1, self._next_seq()), z3, R3)
+        event = _PoseFix((self._events[-1].key[0], 1, self._next_seq()), z3, R3, anchor)
         self._append(event)
         assert event.outcome is not None
         return event.outcome
 
     def drop_clone(self, clone_id: int) -> None:
-        """Remove a clone (and its rows and columns of P) from the state."""
+        """Remove a clone or an anchor (and its rows and columns of P) from the state."""
         if not self._events or self._pose_columns(clone_id) is None:
             raise NavigationInputError("no such clone", field="clone_id", value=clone_id)
         self._append(_Drop((self._events[-1].key[0], 1, self._next_seq()), clone_id))
@@ -962,6 +1038,10 @@ class NavigationFilter:
             self._set_outcome(event, "relative_pose", self._update_relative(event))
         elif isinstance(event, _PoseFix):
             self._set_outcome(event, "pose_fix", self._update_fix(event))
+        elif isinstance(event, _Anchor):
+            self._augment_anchor(event.clone_id, event.key[0], event.covariance)
+        elif isinstance(event, _Inflate):
+            self._inflate(event.clone_id, event.Q)
 
     def _gyro_after(self, index: int) -> tuple[float, float, float]:
         """The gyro reading of the IMU sample covering the stamp of events[index]."""
@@ -1100,7 +1180,18 @@ class NavigationFilter:
             z[1] - float(flat[_POSE[1]]),
             wrap_angle(z[2] - float(flat[_POSE[2]])),
         )
-        return self._kalman_update(y, _EYE3, event.R, self._gate_fix, _POSE)
+        if event.anchor is None:
+            return self._kalman_update(y, _EYE3, event.R, self._gate_fix, _POSE)
+        ic = self._pose_columns(event.anchor)
+        if ic is None:
+            return Outcome.REJECTED_INVALID
+        # h(x) = pose + anchor error
+        y = (
+            y[0] - float(flat[ic[0]]),
+            y[1] - float(flat[ic[1]]),
+            wrap_angle(y[2] - float(flat[ic[2]])),
+        )
+        return self._kalman_update(y, _FIX_ANCHOR_H, event.R, self._gate_fix, _POSE + ic)
 
     def _pose_columns(self, clone_id: int | None) -> list[int] | None:
         if clone_id is None:
@@ -1123,6 +1214,25 @@ class NavigationFilter:
         P_new[n:, n:] = P[np.ix_(_POSE, _POSE)]
         self._kf = _container(x_new, P_new)
         self._clones.append((clone_id, stamp))
+
+    def _augment_anchor(self, clone_id: int, stamp: int, covariance: FloatArray) -> None:
+        x: FloatArray = self._kf.x
+        P: FloatArray = self._kf.P
+        n = x.shape[0]
+        x_new = np.vstack([x, np.zeros((3, 1))])
+        P_new = np.zeros((n + 3, n + 3))
+        P_new[:n, :n] = P
+        P_new[n:, n:] = covariance
+        self._kf = _container(x_new, P_new)
+        self._clones.append((clone_id, stamp))
+
+    def _inflate(self, clone_id: int, Q: FloatArray) -> None:
+        idx = self._pose_columns(clone_id)
+        if idx is None:
+            return
+        P: FloatArray = self._kf.P.copy()
+        P[np.ix_(idx, idx)] += Q
+        self._kf.P = P
 
     def _remove(self, clone_id: int) -> None:
         idx = self._pose_columns(clone_id)

@@ -790,3 +790,93 @@ def test_a_pose_fix_pulls_the_pose_gates_outliers_and_counts() -> None:
     assert (stats.accepted, stats.rejected_gate, stats.rejected_invalid) == (1, 1, 2)
     with pytest.raises(NavigationInputError):
         f.update_pose(np.zeros(2), R)
+
+
+def _drifted(k_end: int = 200) -> NavigationFilter:
+    """A filter 2 s into a dive, its planar pose uncertain to about a metre."""
+    config = FilterConfig(initial=InitialUncertainty(position_m=1.0))
+    f = NavigationFilter(config, stamp_ns=0)
+    for k in range(1, k_end + 1):
+        f.predict_imu(imu(k * 10 * MS))
+    return f
+
+
+def test_a_first_fix_against_an_anchor_is_the_plain_fix_with_the_stored_covariance() -> None:
+    stored = np.diag([0.8**2, 0.5**2, 0.02**2])
+    offset = np.diag([0.3**2, 0.3**2, 0.01**2])
+    z = np.array([0.6, -0.4, 0.01])
+    plain, anchored = _drifted(), _drifted()
+    assert plain.update_pose(z, stored + offset) == "accepted"
+    a = anchored.add_anchor(stored)
+    assert anchored.anchor_ids == (a,)
+    assert anchored.clone_ids == (a,)
+    assert anchored.update_pose(z, offset, anchor=a) == "accepted"
+    np.testing.assert_allclose(anchored.x[:N_STATE], plain.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(anchored.P[:N_STATE, :N_STATE], plain.P, rtol=1e-9, atol=1e-15)
+    anchored.drop_clone(a)
+    assert anchored.clone_ids == ()
+    np.testing.assert_allclose(anchored.P, plain.P, rtol=1e-9, atol=1e-15)
+
+
+def test_repeated_fixes_against_one_anchor_count_its_error_once() -> None:
+    """Twenty fixes against poses stored with one shared 2 m error: as independent
+    fixes they end certain of the wrong place; against an anchor the pose's variance
+    stays about the stored one, so the error stays inside its bounds."""
+    stored = np.diag([1.5**2, 1.5**2, 0.02**2])
+    offset = np.diag([0.3**2, 0.3**2, 1e4])  # position only, as slide images give
+    shared = np.array([2.0, 0.0, 0.0])  # where the stored poses are wrong
+    rng = np.random.default_rng(3)
+    plain, anchored = _drifted(), _drifted()
+    a = anchored.add_anchor(stored)
+    for _ in range(20):
+        noise = np.array([*rng.normal(0.0, 0.3, 2), 0.0])
+        plain.update_pose(shared + noise, stored + offset)
+        anchored.update_pose(shared + noise, offset, anchor=a)
+    # the truth is the origin
+    var_plain = plain.P[X, X]
+    var_anchor = anchored.P[X, X]
+    assert var_plain < 0.35**2  # (1/1 + 20/2.34)^-1 = 0.32^2: sure of it
+    assert plain.x[X] ** 2 / var_plain > 9.0  # and wrong by over 3 sigma
+    assert var_anchor > 0.7**2  # the shared error is still unknown
+    assert anchored.x[X] ** 2 / var_anchor < 9.0
+    stats = anchored.stats["pose_fix"]
+    assert stats.accepted + stats.rejected_gate == 20
+    assert stats.accepted >= 18
+
+
+def test_anchors_inflate_replay_and_do_not_count_as_clones() -> None:
+    f = NavigationFilter(FilterConfig(max_clones=1), stamp_ns=0)
+    for k in range(1, 101):
+        f.predict_imu(imu(k * 10 * MS))
+    c = f.clone_pose()
+    a = f.add_anchor(np.eye(3) * 0.25)
+    b = f.add_anchor(np.eye(3) * 0.25)
+    assert f.clone_ids == (c, a, b)
+    assert f.anchor_ids == (a, b)
+    with pytest.raises(NavigationInputError):
+        f.clone_pose()  # the one clone allowed is taken; the anchors do not count
+    before = f.P[-3:, -3:].copy()
+    f.inflate_anchor(b, np.diag([0.1, 0.2, 0.0]))
+    np.testing.assert_allclose(f.P[-3:, -3:] - before, np.diag([0.1, 0.2, 0.0]), atol=1e-15)
+    with pytest.raises(NavigationInputError):
+        f.inflate_anchor(c, np.eye(3))  # a pose clone is not an anchor
+    with pytest.raises(NavigationInputError):
+        f.inflate_anchor(b, -np.eye(3))
+    with pytest.raises(NavigationInputError):
+        f.update_pose(np.zeros(3), np.eye(3), anchor=c)
+    with pytest.raises(NavigationInputError):
+        f.add_anchor(-np.eye(3))
+    # a late depth replays the anchor operations after it, to the same result
+    on_time = _drifted(100)
+    late = _drifted(100)
+    reading = depth(950 * MS, 2.0)
+    on_time.update_depth(reading)
+    for g in (on_time, late):
+        for k in range(101, 151):
+            g.predict_imu(imu(k * 10 * MS))
+        g_a = g.add_anchor(np.eye(3))
+        g.update_pose(np.array([0.3, 0.1, 0.0]), 0.04 * np.eye(3), anchor=g_a)
+        g.inflate_anchor(g_a, 0.1 * np.eye(3))
+    late.update_depth(reading)
+    np.testing.assert_allclose(late.x, on_time.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(late.P, on_time.P, rtol=0, atol=1e-14)
