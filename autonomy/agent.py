@@ -70,6 +70,8 @@ DOCK_SHIFTS = tuple(
     for across in (0.0, -1.5, 1.5, -3.0, 3.0)
 )
 RETRACE_DOCK_M = 15.0  # a retrace that stops this near the tether hands over to docking
+EDGE_ANCHORS = 3  # tunnels whose landmarks' shared error the filter holds as a state
+SLIDE_FIX_SIGMA_M = 1.5  # a slide image places the vehicle to about a metre along
 HEIGHT_WINDOW = 150  # radial scans (a turn in 2 s): the last ~5 min of tunnel followed
 
 
@@ -198,6 +200,9 @@ class Agent:
         self._dock_phase = "idle"
         self._dock_target: tuple[float, float] = (initial_pose[0], initial_pose[1])
         self._dock_attempts = 0
+        # tunnel id -> (the filter's anchor for its landmarks' shared error, the
+        # covariance of the landmark used last), least recently used first
+        self._anchors: dict[int, tuple[int, FloatArray]] = {}
         self._dock_deadline = 0
         self._settle_from: int | None = None
         self._radial_pending: list[RadialSonarScan] = []
@@ -432,11 +437,42 @@ class Agent:
             self.counts["landmark_matches_far"] += 1
             return
         target = node.xyz[:2] + (np.array([p.x, p.y]) - centre)
-        R = node.covariance_xy_yaw.copy()
-        R[:2, :2] += 1.5**2 * np.eye(2)  # a slide image places the vehicle to about a metre along
-        R[2, 2] = 1e4  # position only: yaw is left to the filter
-        outcome = nav.update_pose([float(target[0]), float(target[1]), p.yaw], R)
+        # position only: yaw is left to the filter
+        R = np.diag([SLIDE_FIX_SIGMA_M**2, SLIDE_FIX_SIGMA_M**2, 1e4])
+        anchor = self._edge_anchor(edge_id if node.edge is None else node.edge, node)
+        outcome = nav.update_pose([float(target[0]), float(target[1]), p.yaw], R, anchor=anchor)
         self._record_fix(image.stamp_ns, outcome, f"landmark {lm} (KL {dist:.2f})", landmark=lm)
+
+    def _edge_anchor(self, edge_id: int, landmark: Any) -> int:
+        """The filter's anchor for the shared error of a tunnel's landmarks.
+
+        The landmarks of a tunnel were placed by the filter as it first drove it, so
+        they carry its error of that time between them: a fix against each one as if
+        independent counts that error once per fix (twenty fixes on one tunnel made the
+        filter sure, to 0.65 m, of a place 5 m wrong). The anchor holds it as a state
+        (:meth:`navigation.ekf.NavigationFilter.add_anchor`), entering with the first
+        landmark's covariance; moving to another landmark of the tunnel adds what the
+        stored covariance changed by between the two (the error drifted as the tunnel
+        was driven). Kept for the last :data:`EDGE_ANCHORS` tunnels, so a tunnel driven
+        again is not taken as new evidence either.
+        """
+        nav = self.navigator.nav
+        cov = np.asarray(landmark.covariance_xy_yaw, dtype=np.float64)
+        cov = 0.5 * (cov + cov.T) + np.diag([1e-6, 1e-6, 1e-8])
+        entry = self._anchors.pop(edge_id, None)
+        if entry is not None and entry[0] not in nav.anchor_ids:
+            entry = None
+        if entry is None:
+            while len(self._anchors) >= EDGE_ANCHORS:
+                oldest = next(iter(self._anchors))
+                nav.drop_clone(self._anchors.pop(oldest)[0])
+            anchor = nav.add_anchor(cov)
+        else:
+            anchor, last = entry
+            w, v = np.linalg.eigh(cov - last)
+            nav.inflate_anchor(anchor, (v * np.abs(w)) @ v.T)
+        self._anchors[edge_id] = (anchor, cov)
+        return anchor
 
     # -- the control tick ----------------------------------------------------------
 

@@ -38,7 +38,7 @@ def fix_target(agent: Agent, landmark_xyz: list[float], image_centre: list[float
     agent._best_matches = lambda image, allowed: [(0.1, lm)]  # type: ignore[method-assign]
     sent: list[Any] = []
 
-    def update_pose(z: Any, R: Any) -> str:
+    def update_pose(z: Any, R: Any, anchor: int | None = None) -> str:
         sent.append(np.asarray(z, dtype=np.float64))
         return "accepted"
 
@@ -69,6 +69,50 @@ def test_the_fix_corrects_the_estimate_by_its_error_not_by_the_window() -> None:
     z = fix_target(agent, middle.tolist(), (middle + np.array([1.0, 0.0, 0.0])).tolist())
     assert z[0] == pytest.approx(p.x - 1.0)
     assert z[1] == pytest.approx(p.y)
+
+
+def test_fixes_on_one_tunnel_share_one_anchor_and_count_its_error_once() -> None:
+    """Ten landmarks of one tunnel, stored while the estimate was 2 m uncertain: the
+    fixes against them share one anchor (inflated by what the stored covariance grew
+    between landmarks), so the pose stays about as uncertain as the landmarks were;
+    a third tunnel beyond the kept ones drops the oldest anchor."""
+    agent = agent_at_start()
+    nav = agent.navigator.nav
+    nav._kf.P[:2, :2] += 9.0 * np.eye(2)  # the vehicle 3 m uncertain, as after a long way
+    p = nav.pose()
+    lms = [
+        agent.map.add_landmark(
+            np.array([p.x + k, p.y, p.z]), np.diag([4.0 + 0.1 * k, 4.0, 1e-4]), 0, k, float(k)
+        )
+        for k in range(10)
+    ]
+    agent.map.edges[7] = SimpleNamespace(landmarks=lms)  # type: ignore[assignment]
+    for k, lm in enumerate(lms):
+        agent._best_matches = lambda image, allowed, lm=lm: [(0.1, lm)]  # type: ignore[misc]
+        image = SimpleNamespace(centre_world=np.array([p.x + k, p.y, p.z]), stamp_ns=20_000_000 + k)
+        agent._relocalise_on_edge(image, 7)  # type: ignore[arg-type]
+    assert agent.counts["relocalisations"] == 10
+    assert len(nav.anchor_ids) == 1
+    a = nav.anchor_ids[0]
+    k = 9 + 3 * nav.clone_ids.index(a)
+    # the anchor grew along x as the landmarks' covariance did, not along y
+    assert nav.P[k, k] > nav.P[k + 1, k + 1] + 0.3
+    # independent fixes would leave (1/9 + 10/(4 + 2.25))^-1 = 0.58 m^2; the shared
+    # error counted once leaves about 9 * 4 / (9 + 4) = 2.8 m^2
+    cov = nav.P[:2, :2]
+    assert cov[1, 1] > 2.0
+    assert cov[0, 0] > 2.0
+    for edge in (8, 9, 10):
+        lm = agent.map.add_landmark(
+            np.array([p.x, p.y, p.z]), np.diag([4.0, 4.0, 1e-4]), 0, edge, 0.0
+        )
+        agent.map.edges[edge] = SimpleNamespace(landmarks=[lm])  # type: ignore[assignment]
+        agent._best_matches = lambda image, allowed, lm=lm: [(0.1, lm)]  # type: ignore[misc]
+        image = SimpleNamespace(centre_world=np.array([p.x, p.y, p.z]), stamp_ns=30_000_000)
+        agent._relocalise_on_edge(image, edge)  # type: ignore[arg-type]
+    assert len(nav.anchor_ids) == 3
+    assert a not in nav.anchor_ids
+    assert list(agent._anchors) == [8, 9, 10]
 
 
 def _dead_end_walls() -> np.ndarray:
