@@ -645,11 +645,13 @@ class Agent:
                     expected_kind = arrival.kind
             far = gap > 8.0
             not_it = False
+            found = None
             if far and expected_kind == arrival.kind:
-                # alike, far from where the map has it, and its survey does not register
-                # onto the stored one: not there yet
-                reg = self._register_to(node, arrival)
-                not_it = isinstance(reg, NoRegistration) or not reg.converged
+                # alike, far from where the map has it: it is the place if its survey
+                # registers onto the stored one from somewhere the estimate may be
+                # (after a long way the estimate is metres off along the tunnel)
+                found = self._find_place(node, arrival)
+                not_it = found is None
             if expected_kind != arrival.kind or not_it:
                 # not the place the map says is at the end of this tunnel: put it on
                 # the map as found (joined to where the tunnel began), do not trust it
@@ -688,10 +690,52 @@ class Agent:
                     )
                 trav.edge = trav.expect = None
                 return self._new_place(arrival, trav)
-            self._relocalise_at(node, arrival)
+            self._relocalise_at(node, arrival, registration=found)
             self.traversal = None
             return node
         return self._new_place(arrival, trav)
+
+    def _find_place(self, node: int, arrival: Arrival) -> Any:
+        """The registration of the arrival's survey onto place ``node``'s that makes it
+        that place, or None. From the estimate first; failing that, from initial
+        guesses over the 3-sigma region of the estimate's and the place's uncertainty
+        together. Accepted only well observed (converged, not degenerate, 60 % inliers,
+        rms within the supported loop-closure limit) and with the correction it makes
+        inside that uncertainty (the gate of loop closures): a junction alike but a
+        tunnel away is not taken for it."""
+        n = self.map.nodes[node]
+        cov = n.covariance_xy_yaw[:2, :2]
+        gate = chi2.ppf(self.loop.gate_quantile, 2)
+        P = self.navigator.nav.P[np.ix_([X, Y], [X, Y])] + cov
+
+        def accepted(reg: Any) -> bool:
+            if (
+                isinstance(reg, NoRegistration)
+                or not reg.converged
+                or reg.degenerate
+                or reg.inlier_fraction < 0.6
+                or reg.rms_m > self.loop.max_rms_supported_m
+                or n.scan_pose is None
+            ):
+                return False
+            z = compose(n.scan_pose, reg.pose)
+            d = z[:2] - arrival.scan_pose[:2]
+            return bool(float(d @ np.linalg.solve(P, d)) <= gate)
+
+        reg = self._register_to(node, arrival)
+        if accepted(reg):
+            return reg
+        wide = DOCK_SHIFTS + self._covariance_shifts(cov)
+        reg = self._register_to(node, arrival, wide)
+        if accepted(reg):
+            self.log(
+                arrival.stamp_ns,
+                "place_found",
+                f"place {node} found by a search over the estimate's uncertainty",
+                node=node,
+            )
+            return reg
+        return None
 
     def _at_tether(self, arrival: Arrival) -> int | None:
         """A dead end found within a few metres of the tether whose survey registers
@@ -945,10 +989,12 @@ class Agent:
         node: int,
         arrival: Arrival,
         shifts: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),),
+        registration: Any = None,
     ) -> Any:
-        """Register the survey onto the place's stored one and fix the pose with it;
-        returns the registration (or None when it failed)."""
-        reg = self._register_to(node, arrival, shifts)
+        """Register the survey onto the place's stored one (or take ``registration``,
+        made already) and fix the pose with it; returns the registration (or None when
+        it failed)."""
+        reg = self._register_to(node, arrival, shifts) if registration is None else registration
         n = self.map.nodes[node]
         if isinstance(reg, NoRegistration) or not reg.converged or reg.inlier_fraction < 0.5:
             self.counts["relocalisations_rejected"] += 1
@@ -1212,13 +1258,18 @@ class Agent:
 
     # -- docking ---------------------------------------------------------------------
 
-    def _covariance_shifts(self) -> tuple[tuple[float, float, float], ...]:
+    def _covariance_shifts(
+        self, extra: FloatArray | None = None
+    ) -> tuple[tuple[float, float, float], ...]:
         """Initial-guess moves (along, across the heading [m], yaw [rad]) over the
-        estimate's 3-sigma region, 1.5 m apart (at most 15 m out), beyond what
-        :data:`DOCK_SHIFTS` already covers; empty when that grid covers it all."""
+        3-sigma region of the estimate's position (plus ``extra``, 2x2: a stored
+        place's own), 1.5 m apart (at most 15 m out), beyond what :data:`DOCK_SHIFTS`
+        already covers; empty when that grid covers it all."""
         nav = self.navigator.nav
         yaw = float(nav.x.reshape(-1)[YAW])
         P = nav.P[np.ix_([X, Y], [X, Y])]
+        if extra is not None:
+            P = P + extra
         along = np.array([math.cos(yaw), math.sin(yaw)])
         across = np.array([-math.sin(yaw), math.cos(yaw)])
         ext_along = min(15.0, 3.0 * math.sqrt(max(float(along @ P @ along), 0.0)))

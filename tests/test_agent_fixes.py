@@ -175,3 +175,52 @@ def test_docking_searches_the_estimates_own_uncertainty_when_the_grid_misses() -
     assert reg is not None
     assert reg.pose[0] == pytest.approx(truth[0], abs=0.1)
     assert reg.pose[1] == pytest.approx(truth[1], abs=0.1)
+
+
+def test_a_known_place_is_found_over_the_uncertainty_not_only_at_the_estimate() -> None:
+    """The place at the end of a known tunnel, reached with the estimate 9 m short of it
+    along the tunnel (4 m of sigma along): from the estimate the surveys do not
+    register, the search over the 3-sigma region finds the true offset. With a sigma of
+    0.3 m the same offset is not where the vehicle can be, and it is not taken."""
+    from autonomy.pilot import Arrival
+    from navigation.models import X, Y
+
+    def setup(sigma_along: float) -> tuple[Agent, int, Arrival]:
+        agent = agent_at_start()
+        walls = _dead_end_walls()
+        place = agent.map.add_place(
+            "dead_end",
+            np.array([0.0, 0.0, -5.0]),
+            np.diag([0.04, 0.04, 1e-4]),
+            0,
+            [np.pi],
+            scan_points=walls.copy(),
+            scan_pose=np.array([0.0, 0.0, 0.0]),
+        )
+        P = agent.navigator.nav._kf.P
+        P[X, X], P[Y, Y] = sigma_along**2, 0.5**2
+        truth = np.array([-1.0, 0.0])
+        estimate = np.array([-10.0, 0.0, 0.0])
+        arrival = Arrival(
+            kind="dead_end",
+            stamp_ns=20_000_000,
+            xyz=np.array([estimate[0], estimate[1], -5.0]),
+            covariance_xy_yaw=np.diag([sigma_along**2, 0.25, 1e-4]),
+            headings_rad=[np.pi],
+            arrived_heading_rad=np.pi,
+            scan_points=walls - truth,
+            scan_pose=estimate,
+            path_xy=np.zeros((0, 2)),
+        )
+        return agent, place, arrival
+
+    agent, place, arrival = setup(4.0)
+    first = agent._register_to(place, arrival)
+    assert not first.converged or first.inlier_fraction < 0.6  # not from the estimate
+    reg = agent._find_place(place, arrival)
+    assert reg is not None
+    assert reg.pose[0] == pytest.approx(-1.0, abs=0.15)
+    assert reg.pose[1] == pytest.approx(0.0, abs=0.15)
+    assert any(e.kind == "place_found" for e in agent.events)
+    agent, place, arrival = setup(0.3)
+    assert agent._find_place(place, arrival) is None
