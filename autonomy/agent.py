@@ -71,6 +71,8 @@ DOCK_SHIFTS = tuple(
 )
 RETRACE_DOCK_M = 15.0  # a retrace that stops this near the tether hands over to docking
 EDGE_ANCHORS = 3  # tunnels whose landmarks' shared error the filter holds as a state
+ROOM_SPUR_M = 12.0  # a dead end at most this far along a new tunnel from a junction ...
+ROOM_WIDTH_M = 7.0  # ... in a space at least this wide across it is a room off a tunnel
 SLIDE_FIX_SIGMA_M = 1.5  # a slide image places the vehicle to about a metre along
 HEIGHT_WINDOW = 150  # radial scans (a turn in 2 s): the last ~5 min of tunnel followed
 
@@ -193,6 +195,7 @@ class Agent:
             "landmark_matches_inconsistent": 0,
             "landmark_matches_far": 0,
             "unexpected_places": 0,
+            "rooms": 0,
         }
         self._last_xy: FloatArray | None = None
         self._last_cmd: ThrusterCommand | None = None
@@ -695,6 +698,32 @@ class Agent:
             return node
         return self._new_place(arrival, trav)
 
+    def _is_room(self, arrival: Arrival, trav: Traversal) -> bool:
+        """A dead end found a short way (:data:`ROOM_SPUR_M`) along a new tunnel from a
+        junction, in a space wide across the way in (:data:`ROOM_WIDTH_M`, from its
+        survey): a room off the tunnel the junction is on (a stope beside a drift, an
+        alcove), whose mouth was taken for a junction. A tunnel's end is as wide as the
+        tunnel (a mine's heading is 3.5-5.5 m)."""
+        start = self.map.nodes.get(trav.from_node)
+        if arrival.kind != "dead_end" or trav.edge is not None or start is None:
+            return False
+        if start.kind != "junction" or len(arrival.path_xy) < 2:
+            return False
+        length = float(np.sum(np.linalg.norm(np.diff(arrival.path_xy, axis=0), axis=1)))
+        if length > ROOM_SPUR_M:
+            return False
+        pts = np.asarray(arrival.scan_points, dtype=np.float64)
+        if len(pts) < 20:
+            return False
+        back = float(arrival.arrived_heading_rad) - float(arrival.scan_pose[2])
+        along = pts[:, 0] * math.cos(back) + pts[:, 1] * math.sin(back)
+        across = -pts[:, 0] * math.sin(back) + pts[:, 1] * math.cos(back)
+        near = across[(along > -3.0) & (along < min(5.0, length))]
+        if len(near) < 10:
+            return False
+        width = float(np.percentile(near, 98) - np.percentile(near, 2))
+        return width >= ROOM_WIDTH_M
+
     def _find_place(self, node: int, arrival: Arrival) -> Any:
         """The registration of the arrival's survey onto place ``node``'s that makes it
         that place, or None. From the estimate first; failing that, from initial
@@ -834,8 +863,21 @@ class Agent:
             headings_deg=[round(math.degrees(h)) for h in arrival.headings_rad],
             arrived_from_deg=round(math.degrees(arrival.arrived_heading_rad)),
         )
+        room = trav.from_branch is not None and self._is_room(arrival, trav)
+        if room:
+            self.log(
+                arrival.stamp_ns,
+                "room",
+                f"dead end {nid} is a room off the tunnel at place {trav.from_node}",
+                node=nid,
+                mouth=trav.from_node,
+            )
         kept = self._recognise(nid, arrival, evidence)
-        return nid if kept is None else kept
+        at = nid if kept is None else kept
+        if room and self.map.nodes[at].kind == "dead_end" and not self.map.nodes[at].room:
+            self.map.nodes[at].room = True
+            self.counts["rooms"] += 1
+        return at
 
     def _register_to(
         self,

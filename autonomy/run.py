@@ -566,19 +566,27 @@ def plot_map(
             label="map tunnels (estimated)" if i == 0 else None,
             zorder=3,
         )
-    colours = {"tether": "tab:orange", "junction": "tab:red", "dead_end": "tab:purple"}
+    colours = {
+        "tether": "tab:orange",
+        "junction": "tab:red",
+        "dead_end": "tab:purple",
+        "room": "tab:brown",
+    }
     shown: set[str] = set()
     for n in tmap.places():
+        kind = "room" if n.room else n.kind
         ax.plot(
             n.xyz[0],
             n.xyz[1],
-            "o" if n.kind != "tether" else "*",
-            color=colours.get(n.kind, "k"),
-            ms=8 if n.kind != "tether" else 14,
-            label=n.kind.replace("_", " ") if n.kind not in shown else None,
+            "o" if kind != "tether" else "*",
+            color=colours.get(kind, "k"),
+            ms=8 if kind != "tether" else 14,
+            label=("room off a tunnel" if n.room else kind.replace("_", " "))
+            if kind not in shown
+            else None,
             zorder=5,
         )
-        shown.add(n.kind)
+        shown.add(kind)
     lms = [n.xyz for n in tmap.nodes.values() if n.kind == "landmark"]
     if lms:
         a = np.array(lms)

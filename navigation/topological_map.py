@@ -57,6 +57,7 @@ class Node:
     descriptor: int | None = None  # landmarks: index in the descriptor library
     along_m: float = 0.0  # landmarks: distance from the edge's first place
     merged_from: list[int] = field(default_factory=list)
+    room: bool = False  # dead ends: a room off a tunnel (a stope, an alcove), see place_graph
 
     def unexplored(self) -> list[int]:
         return [i for i, b in enumerate(self.branches) if b.status == "unexplored"]
@@ -326,6 +327,7 @@ class TopologicalMap:
                     ],
                     **({"edge": n.edge} if n.kind == "landmark" else {}),
                     **({"merged_from": n.merged_from} if n.merged_from else {}),
+                    **({"room": True} if n.room else {}),
                 }
                 for n in sorted(self.nodes.values(), key=lambda n: n.id)
             ],
@@ -346,7 +348,32 @@ class TopologicalMap:
 
 
 def place_graph(tmap: TopologicalMap) -> tuple[list[int], list[tuple[int, int]]]:
-    """The map as a plain multigraph of places (landmarks are inside edges)."""
-    nodes = sorted(n.id for n in tmap.places())
-    edges = sorted((min(e.a, e.b), max(e.a, e.b)) for e in tmap.edges.values())
-    return nodes, edges
+    """The map as a plain multigraph of places (landmarks are inside edges), as a
+    tunnel network: rooms off the tunnels are not places in it.
+
+    A dead end marked ``room`` (a short way off a junction into a wide space: a stope
+    or an alcove beside a drift) is left out with its edge. A junction that had a room
+    off it, has nothing unexplored and is left with two tunnels was only the room's
+    mouth: it is contracted, its two tunnels becoming one. The vehicle's own map keeps
+    every place (it plans its routes on them); this is the topology it reports.
+    """
+    rooms = {n.id for n in tmap.places() if n.room}
+    nodes = {n.id for n in tmap.places() if not n.room}
+    edges = [
+        (min(e.a, e.b), max(e.a, e.b))
+        for e in tmap.edges.values()
+        if e.a not in rooms and e.b not in rooms
+    ]
+    mouths = {e.other(r) for e in tmap.edges.values() for r in (e.a, e.b) if r in rooms} - rooms
+    for j in sorted(mouths):
+        node = tmap.nodes.get(j)
+        if node is None or node.kind != "junction" or node.unexplored():
+            continue
+        incident = [k for k, (a, b) in enumerate(edges) if j in (a, b)]
+        if len(incident) != 2 or any(edges[k] == (j, j) for k in incident):
+            continue
+        ends = [edges[k][0] if edges[k][1] == j else edges[k][1] for k in incident]
+        edges = [e for k, e in enumerate(edges) if k not in incident]
+        edges.append((min(ends), max(ends)))
+        nodes.discard(j)
+    return sorted(nodes), sorted(edges)

@@ -17,7 +17,7 @@ from autonomy.agent import Agent, Traversal
 from autonomy.mission import load_mission
 from autonomy.pilot import Arrival
 from hil.messages import ImuSample
-from navigation.topological_map import LoopClosure, TopologicalMap
+from navigation.topological_map import LoopClosure, TopologicalMap, place_graph
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 EYE3 = np.eye(3)
@@ -241,3 +241,76 @@ def test_slide_image_evidence_lets_a_place_seen_with_an_opening_less_close() -> 
         assert (at == j) is closes
         if closes:
             assert agent.map.loop_closures[-1].evidence["slide_image_matches"] == 3
+
+
+def _room_map(unexplored_left: bool) -> tuple[TopologicalMap, int, int, int, int]:
+    """tether - junction J (a stope's mouth) - junction K, with the stope's dead end R
+    off J; J's far side still unexplored when asked."""
+    m = TopologicalMap()
+    t = m.add_place("tether", np.zeros(3), EYE3, 0, [0.0])
+    heads = [math.pi, math.pi / 2, 0.0] + ([-math.pi / 2] if unexplored_left else [])
+    j = m.add_place("junction", np.array([20.0, 0, 0]), EYE3, 1, heads)
+    r = m.add_place("dead_end", np.array([20.0, 7, 0]), EYE3, 2, [-math.pi / 2])
+    k = m.add_place("junction", np.array([60.0, 0, 0]), EYE3, 3, [math.pi, 0.0, math.pi / 2])
+    m.connect(t, 0, j, 0, np.array([[0.0, 0], [20, 0]]))
+    m.connect(j, 1, r, 0, np.array([[20.0, 0], [20, 7]]))
+    m.connect(j, 2, k, 0, np.array([[20.0, 0], [60, 0]]))
+    return m, t, j, r, k
+
+
+def test_a_room_off_a_tunnel_is_not_a_place_of_the_tunnel_network() -> None:
+    m, t, j, r, k = _room_map(unexplored_left=False)
+    assert place_graph(m) == (sorted([t, j, r, k]), sorted([(t, j), (j, r), (j, k)]))
+    m.nodes[r].room = True
+    # the room goes, and its mouth with it: tether to K is one tunnel
+    assert place_graph(m) == (sorted([t, k]), [(t, k)])
+    assert m.to_dict()["nodes"][r]["room"] is True
+    # the agent's own map keeps every place to plan on
+    assert m.route_length(r, k) == pytest.approx(47.0)
+    # a mouth with an opening not yet followed may be a junction: it stays
+    m2, t2, j2, r2, k2 = _room_map(unexplored_left=True)
+    m2.nodes[r2].room = True
+    assert place_graph(m2) == (sorted([t2, j2, k2]), sorted([(t2, j2), (j2, k2)]))
+
+
+def _room_arrival(width: float, length: float) -> Arrival:
+    """A dead end reached heading +y from a junction at the origin ``length`` m away,
+    the space around it ``width`` m wide across (along x), 4 m beyond it."""
+    end = np.array([0.0, length])
+    xs = np.linspace(-width / 2, width / 2, 60)
+    ys = np.linspace(0.0, length + 4.0, 60)
+    walls = np.vstack(
+        [
+            np.column_stack([xs, np.full_like(xs, length + 4.0)]),  # the far wall
+            np.column_stack([np.full_like(ys, -width / 2), ys]),
+            np.column_stack([np.full_like(ys, width / 2), ys]),
+        ]
+    )
+    pose = np.array([end[0], end[1], math.pi / 2])
+    return Arrival(
+        "dead_end",
+        1_000_000_000,
+        np.array([end[0], end[1], -30.0]),
+        np.diag([0.5, 0.5, 0.01]),
+        [-math.pi / 2],
+        -math.pi / 2,
+        body(walls, pose),
+        pose,
+        np.array([[0.0, 0.0], end]),
+    )
+
+
+def test_a_short_wide_dead_end_off_a_junction_is_a_room() -> None:
+    agent = make_agent()
+    j = agent.map.add_place(
+        "junction", np.array([0.0, 0, -30]), EYE3, 0, [math.pi, 0.0, math.pi / 2]
+    )
+    trav = Traversal(j, 2, None, None)
+    assert agent._is_room(_room_arrival(width=12.0, length=7.0), trav)  # a stope
+    assert not agent._is_room(_room_arrival(width=4.5, length=7.0), trav)  # a short heading
+    assert not agent._is_room(_room_arrival(width=12.0, length=20.0), trav)  # far along
+    assert not agent._is_room(_room_arrival(width=12.0, length=7.0), Traversal(j, 2, 5, j))
+    agent.traversal = Traversal(j, 2, None, None)
+    d = agent._new_place(_room_arrival(width=12.0, length=7.0), agent.traversal)
+    assert agent.map.nodes[d].room
+    assert any(e.kind == "room" for e in agent.events)
