@@ -698,6 +698,16 @@ class Agent:
             return node
         return self._new_place(arrival, trav)
 
+    def _correction_m2(self, node: int, reg: Any, arrival: Arrival) -> float:
+        """Squared Mahalanobis size of the correction a registration onto a place's
+        survey makes to where the arrival's survey was taken, against the estimate's
+        and the place's position covariance (infinite when the place has no survey)."""
+        n = self.map.nodes[node]
+        if n.scan_pose is None:
+            return math.inf
+        z = compose(n.scan_pose, reg.pose)
+        return self._mahalanobis2_xy(z[:2], n.covariance_xy_yaw, 0.0, arrival.scan_pose[:2])
+
     def _is_room(self, arrival: Arrival, trav: Traversal) -> bool:
         """A dead end found a short way (:data:`ROOM_SPUR_M`) along a new tunnel from a
         junction, in a space wide across the way in (:data:`ROOM_WIDTH_M`, from its
@@ -732,24 +742,18 @@ class Agent:
         rms within the supported loop-closure limit) and with the correction it makes
         inside that uncertainty (the gate of loop closures): a junction alike but a
         tunnel away is not taken for it."""
-        n = self.map.nodes[node]
-        cov = n.covariance_xy_yaw[:2, :2]
+        cov = self.map.nodes[node].covariance_xy_yaw[:2, :2]
         gate = chi2.ppf(self.loop.gate_quantile, 2)
-        P = self.navigator.nav.P[np.ix_([X, Y], [X, Y])] + cov
 
         def accepted(reg: Any) -> bool:
-            if (
+            return not (
                 isinstance(reg, NoRegistration)
                 or not reg.converged
                 or reg.degenerate
                 or reg.inlier_fraction < 0.6
                 or reg.rms_m > self.loop.max_rms_supported_m
-                or n.scan_pose is None
-            ):
-                return False
-            z = compose(n.scan_pose, reg.pose)
-            d = z[:2] - arrival.scan_pose[:2]
-            return bool(float(d @ np.linalg.solve(P, d)) <= gate)
+                or self._correction_m2(node, reg, arrival) > gate
+            )
 
         reg = self._register_to(node, arrival)
         if accepted(reg):
@@ -962,14 +966,29 @@ class Agent:
             reg = self._register_to(n.id, arrival)
             max_rms = cfg.max_rms_supported_m if supported else cfg.max_rms_m
             min_in = cfg.min_inliers_supported if supported else cfg.min_inliers
-            if (
-                isinstance(reg, NoRegistration)
-                or not reg.converged
-                or reg.rms_m > max_rms
-                or reg.inlier_fraction < min_in
-            ):
-                self.counts["loop_candidates_rejected_registration"] += 1
-                continue
+
+            def closes(r: Any, max_rms: float = max_rms, min_in: float = min_in) -> bool:
+                return (
+                    not isinstance(r, NoRegistration)
+                    and r.converged
+                    and r.rms_m <= max_rms
+                    and r.inlier_fraction >= min_in
+                )
+
+            if not closes(reg):
+                # The gate lets the estimate be metres off, beyond the registration's
+                # reach from it: try the grid of guesses around it, and take what it
+                # finds only well observed and with its correction inside the gate.
+                wider = self._register_to(n.id, arrival, DOCK_SHIFTS)
+                if (
+                    closes(wider)
+                    and not wider.degenerate
+                    and self._correction_m2(n.id, wider, arrival) <= gate
+                ):
+                    reg = wider
+                else:
+                    self.counts["loop_candidates_rejected_registration"] += 1
+                    continue
             cands.append((n.id, m2, reg, support))
         if not cands:
             return None

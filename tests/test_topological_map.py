@@ -314,3 +314,38 @@ def test_a_short_wide_dead_end_off_a_junction_is_a_room() -> None:
     d = agent._new_place(_room_arrival(width=12.0, length=7.0), agent.traversal)
     assert agent.map.nodes[d].room
     assert any(e.kind == "room" for e in agent.events)
+
+
+def test_a_loop_back_with_the_estimate_metres_off_closes_through_the_guess_grid() -> None:
+    """Back at a junction with the estimate 3 m off along the tunnel (and 1.5 m of
+    sigma, so the odometry gate lets it in): from the estimate the turn does not
+    register; from the grid of guesses it does, with the true correction."""
+    from navigation.models import X, Y
+
+    agent = make_agent()
+    walls = cross_walls(0.0, 0.0)
+    j = agent.map.add_place(
+        "junction",
+        np.array([0.0, 0, -30]),
+        np.diag([0.2, 0.2, 0.01]),
+        0,
+        CROSS,
+        scan_points=body(walls, np.zeros(3)),
+        scan_pose=np.zeros(3),
+    )
+    P = agent.navigator.nav._kf.P
+    P[X, X], P[Y, Y] = 1.5**2, 1.5**2
+    true_pose = np.array([0.3, -0.2, math.radians(180)])
+    a = arrival(walls, true_pose, CROSS, 0.0)
+    a.scan_pose = true_pose + np.array([3.0, 0.0, 0.0])  # where the estimate has it
+    a.xyz = np.array([a.scan_pose[0], a.scan_pose[1], -30.0])
+    x = agent.navigator.nav._kf.x
+    x[X, 0], x[Y, 0] = a.scan_pose[0], a.scan_pose[1]
+    first = agent._register_to(j, a)
+    assert not first.converged or first.rms_m > 0.25 or first.inlier_fraction < 0.6
+    agent.traversal = Traversal(j, 1, None, None)
+    kept = agent._new_place(a, agent.traversal)
+    assert kept == j
+    closure = agent.map.loop_closures[0]
+    assert closure.correction_xy_yaw[0] == pytest.approx(-3.0, abs=0.2)
+    assert abs(closure.correction_xy_yaw[1]) < 0.2
