@@ -5,7 +5,9 @@ Figures, measured in one run:
 
 * ``ekf_predict_us``, ``ekf_update_depth_us``, ``ekf_update_relative_pose_us`` - median
   wall time of one filter step through the public methods, validation, gate and
-  late-measurement log included (targets: updates at most 50 us);
+  late-measurement log included (targets: updates at most 50 us), and
+  ``ekf_kalman_update_relative_pose_us``, the Kalman update proper of the relative pose
+  (gate, gain, state, covariance) without them;
 * ``filterpy_update_depth_us``, ``filterpy_update_relative_pose_us`` and
   ``ekf_update_vs_filterpy`` - the same-run baseline: filterpy's bare textbook update
   on the same state sizes, and the filter's cost as a ratio of it (absolute times vary
@@ -40,6 +42,7 @@ import numpy as np
 from hil.messages import DepthSample, GroundTruth, HorizontalSonarBeam, ImuSample
 from minefish.progress import NULL_PROGRESS, ProgressSink
 from navigation.ekf import FilterConfig, NavigationFilter
+from navigation.models import relative_pose_linearised
 from navigation.scan_matching import LocalMap, ScanAssembler, register_to_map, relative_pose
 
 TARGETS = {
@@ -82,10 +85,21 @@ def ekf_step_costs(n: int = 2000) -> dict[str, float]:
     z = np.array([0.0, 0.0, 0.0])
     R = np.diag([0.01, 0.01, 1e-4])
     rel = _median_us(lambda: nav.update_relative_pose(a, b, z, R), max(50, n // 10))
+    # the Kalman update proper of that relative pose (gate, gain, state and covariance),
+    # without the validation, the late-measurement log and its snapshots
+    cols = [9, 10, 11, 12, 13, 14]  # the two clones' (x, y, yaw)
+    flat = nav.x.reshape(-1)
+    _, J = relative_pose_linearised(tuple(flat[9:12].tolist()), tuple(flat[12:15].tolist()))
+    H = np.array(J)
+    gate = nav._gate_rel
+    proper = _median_us(
+        lambda: nav._kalman_update((0.0, 0.0, 0.0), H, R, gate, cols), max(50, n // 10)
+    )
     return {
         "ekf_predict_us": predict,
         "ekf_update_depth_us": upd,
         "ekf_update_relative_pose_us": rel,
+        "ekf_kalman_update_relative_pose_us": proper,
     }
 
 
@@ -282,7 +296,9 @@ def run_navigation_bench(
 def format_navigation_table(r: dict[str, Any]) -> str:
     lines = [
         f"EKF predict {r['ekf_predict_us']:.1f} us, depth update {r['ekf_update_depth_us']:.1f} "
-        f"us, relative-pose update {r['ekf_update_relative_pose_us']:.1f} us (filterpy's bare "
+        f"us, relative-pose update {r['ekf_update_relative_pose_us']:.1f} us (the Kalman "
+        f"update proper {r.get('ekf_kalman_update_relative_pose_us', float('nan')):.1f} us; "
+        f"filterpy's bare "
         f"update in this run: {r['filterpy_update_depth_us']:.1f} and "
         f"{r['filterpy_update_relative_pose_us']:.1f} us); scan "
         f"registration {r.get('scan_registration_ms', float('nan')):.1f} ms, 3-D registration "

@@ -880,3 +880,18 @@ def test_anchors_inflate_replay_and_do_not_count_as_clones() -> None:
     late.update_depth(reading)
     np.testing.assert_allclose(late.x, on_time.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(late.P, on_time.P, rtol=0, atol=1e-14)
+
+
+def test_the_step_cost_benchmark_times_every_step_and_its_baseline() -> None:
+    from navigation.bench import ekf_step_costs, filterpy_update_costs
+
+    costs = {**ekf_step_costs(20), **filterpy_update_costs(20)}
+    assert set(costs) == {
+        "ekf_predict_us",
+        "ekf_update_depth_us",
+        "ekf_update_relative_pose_us",
+        "ekf_kalman_update_relative_pose_us",
+        "filterpy_update_depth_us",
+        "filterpy_update_relative_pose_us",
+    }
+    assert all(math.isfinite(v) and v > 0 for v in costs.values())
