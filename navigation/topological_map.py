@@ -351,20 +351,33 @@ def place_graph(tmap: TopologicalMap) -> tuple[list[int], list[tuple[int, int]]]
     """The map as a plain multigraph of places (landmarks are inside edges), as a
     tunnel network: rooms off the tunnels are not places in it.
 
-    A dead end marked ``room`` (a short way off a junction into a wide space: a stope
-    or an alcove beside a drift) is left out with its edge. A junction that had a room
-    off it, has nothing unexplored and is left with two tunnels was only the room's
-    mouth: it is contracted, its two tunnels becoming one. The vehicle's own map keeps
-    every place (it plans its routes on them); this is the topology it reports.
+    * A dead end marked ``room`` (a short way off a junction into a wide space: a stope
+      or an alcove beside a drift) is left out with its edge.
+    * Two edges leaving a place by the same opening are one tunnel (an opening leads
+      to one tunnel): the vehicle went into a room beside the tunnel, came out of it
+      onto the tunnel and followed it back. The shorter is kept.
+    * A junction that had such a room or such a second way off it, has nothing
+      unexplored and is left with two tunnels was only the room's mouth: it is
+      contracted, its two tunnels becoming one.
+
+    The vehicle's own map keeps every place and edge (it plans its routes on them);
+    this is the topology it reports.
     """
     rooms = {n.id for n in tmap.places() if n.room}
     nodes = {n.id for n in tmap.places() if not n.room}
-    edges = [
-        (min(e.a, e.b), max(e.a, e.b))
-        for e in tmap.edges.values()
-        if e.a not in rooms and e.b not in rooms
-    ]
+    tunnels = [e for e in tmap.edges.values() if e.a not in rooms and e.b not in rooms]
     mouths = {e.other(r) for e in tmap.edges.values() for r in (e.a, e.b) if r in rooms} - rooms
+    by_opening: dict[tuple[int, int], list[Edge]] = {}
+    for e in tunnels:
+        for key in {(e.a, e.branch_a), (e.b, e.branch_b)}:
+            by_opening.setdefault(key, []).append(e)
+    dropped: set[int] = set()
+    for (place, _), same in sorted(by_opening.items()):
+        live = sorted((e for e in same if e.id not in dropped), key=lambda e: (e.length_m, e.id))
+        for e in live[1:]:
+            dropped.add(e.id)
+            mouths.add(e.other(place))
+    edges = [(min(e.a, e.b), max(e.a, e.b)) for e in tunnels if e.id not in dropped]
     for j in sorted(mouths):
         node = tmap.nodes.get(j)
         if node is None or node.kind != "junction" or node.unexplored():

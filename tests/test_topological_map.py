@@ -273,6 +273,27 @@ def test_a_room_off_a_tunnel_is_not_a_place_of_the_tunnel_network() -> None:
     assert place_graph(m2) == (sorted([t2, j2, k2]), sorted([(t2, j2), (j2, k2)]))
 
 
+def test_two_tunnels_by_one_opening_are_one_and_the_room_mouth_goes() -> None:
+    """From junction A the vehicle found J (a stope's mouth) and K beyond; J's opening
+    into the stope led out onto the drift and back to A by the opening it had left A
+    by: one tunnel twice, not a loop."""
+    m = TopologicalMap()
+    a = m.add_place("junction", np.zeros(3), EYE3, 0, [0.0, math.pi / 2, math.pi])
+    j = m.add_place("junction", np.array([60.0, 0, 0]), EYE3, 1, [math.pi, -math.pi / 2, 0.0])
+    k = m.add_place("junction", np.array([85.0, 0, 0]), EYE3, 2, [math.pi, 0.0, math.pi / 2])
+    m.connect(a, 0, j, 0, np.array([[0.0, 0], [60, 0]]))
+    m.connect(j, 2, k, 0, np.array([[60.0, 0], [85, 0]]))
+    m.connect(j, 1, a, 0, np.array([[60.0, 0], [58, -6], [0, 0]]))  # out of the stope, back
+    assert place_graph(m) == ([a, k], [(a, k)])
+    # a true loop leaves each place by another opening: it stays
+    m2 = TopologicalMap()
+    a2 = m2.add_place("junction", np.zeros(3), EYE3, 0, [0.0, math.pi / 2, math.pi])
+    b2 = m2.add_place("junction", np.array([40.0, 0, 0]), EYE3, 1, [math.pi, math.pi / 2, 0.0])
+    m2.connect(a2, 0, b2, 0, np.array([[0.0, 0], [40, 0]]))
+    m2.connect(a2, 1, b2, 1, np.array([[0.0, 0], [0, 40], [40, 40], [40, 0]]))
+    assert place_graph(m2) == ([a2, b2], [(a2, b2), (a2, b2)])
+
+
 def _room_arrival(width: float, length: float) -> Arrival:
     """A dead end reached heading +y from a junction at the origin ``length`` m away,
     the space around it ``width`` m wide across (along x), 4 m beyond it."""
