@@ -1278,6 +1278,10 @@ class NavigationFilter:
             "J_b": (Jb.shape, (3, 3)),
             "h_rel": (relative_pose(x[_POSE], x[_POSE]).shape, (3,)),
         }
+        pose = (float(x[_POSE[0]]), float(x[_POSE[1]]), float(x[_POSE[2]]))
+        h, J = relative_pose_linearised(pose, pose)
+        shapes["h_rel_floats"] = ((len(h),), (3,))
+        shapes["J_rel_floats"] = (np.array(J).shape, (3, 6))
         for name, (got, want) in shapes.items():
             if got != want:
                 raise NavigationError(f"model {name} has shape {got}, expected {want}")
