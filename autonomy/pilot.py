@@ -75,6 +75,14 @@ class PilotConfig(BaseModel):
     probes: int = Field(
         2, ge=0, description="looks past a wall's end before a tunnel's end is a dead end"
     )
+    straight_on_free_m: float = Field(
+        12.0,
+        gt=0,
+        description="free range straight on, inside a wider opening, that is a way of its own",
+    )
+    straight_on_deg: float = Field(
+        15.0, ge=0, lt=90, description="how far off the axis straight on is looked for"
+    )
 
 
 @dataclass
@@ -466,6 +474,33 @@ class Pilot:
             return out
         return None
 
+    def _straight_on(self, pic: Picture, directions: list[float]) -> list[float]:
+        """The tunnel's axis as a way of its own (body frame), when the survey's
+        openings do not give it: the freest heading within ``straight_on_deg`` of the
+        axis has ``straight_on_free_m`` free, lies inside a wider opening whose centre
+        is off to one side, and no direction found is near it. Where a room opens
+        beside a tunnel (a stope off a drift), the tunnel going on and the room are one
+        free sector, centred between them; taking that centre for a bend would lead
+        into the room's far corner and call it the tunnel's end."""
+        cfg = self.config
+        axis = wrap(self.axis - pic.yaw)
+        off = np.abs(np.angle(np.exp(1j * (pic.headings_body - axis))))
+        near = np.flatnonzero(off <= math.radians(cfg.straight_on_deg))
+        if len(near) == 0:
+            return []
+        k = int(near[np.argmax(pic.free_m[near])])
+        if float(pic.free_m[k]) < cfg.straight_on_free_m:
+            return []
+        straight = float(pic.headings_body[k])
+        sep = math.radians(cfg.merge_deg)
+        if any(abs(wrap(d - straight)) < sep for d in directions):
+            return []
+        world = wrap(straight + pic.yaw)
+        inside = any(
+            abs(wrap(o.heading_rad - world)) <= o.half_width_rad for o in pic.openings_world
+        )
+        return [straight] if inside else []
+
     def _classify(self, sense: Sense, xy: FloatArray) -> Goal:
         pic = sense.picture
         directions = opening_directions(
@@ -477,6 +512,8 @@ class Pilot:
             ],
             min_separation_rad=math.radians(self.config.merge_deg),
         )
+        if self._leg is not None:
+            directions += self._straight_on(pic, directions)
         headings = self.merged_headings(
             [Opening(wrap(d + pic.yaw), 0.0, 0.0, 0.0) for d in directions]
         )

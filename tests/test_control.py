@@ -10,9 +10,10 @@ import pytest
 from test_openings import T_JUNCTION, TUNNEL, walls
 
 from autonomy.control import Controller, Follow, GoTo, Hold, Turn, picture
-from autonomy.pilot import Pilot, Sense
+from autonomy.pilot import Pilot, PilotConfig, Sense
 from hil.vehicle import VehicleConfig
 from navigation.models import N_STATE, YAW, X, Y
+from perception.openings import wrap
 
 
 def state(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> np.ndarray:
@@ -181,3 +182,62 @@ def test_a_dead_end_survey_looks_past_a_wall_end_before_reporting() -> None:
             assert pilot.state == "turning"
             assert isinstance(goal, Turn)
             assert 30.0 < math.degrees(pilot.axis) < 90.0
+
+
+# a drift along x, 4.6 m wide, with a stope (15 m by 7 m) opening off its south side
+STOPE = walls(
+    ((-30, 2.3), (40, 2.3)),
+    ((-30, -2.3), (-3, -2.3)),
+    ((-3, -2.3), (-3, -9.5)),
+    ((-3, -9.5), (12, -9.5)),
+    ((12, -9.5), (12, -2.3)),
+    ((12, -2.3), (40, -2.3)),
+)
+
+
+@pytest.mark.parametrize("where", [(0.5, -1.0), (3.0, -2.0), (-1.0, 0.0)])
+def test_a_stope_beside_a_drift_is_a_junction_with_the_drift_going_on(
+    where: tuple[float, float],
+) -> None:
+    """Surveyed where a stope opens beside the drift, the drift going on and the stope
+    are one free sector whose centre points into the stope: the pilot must not take
+    that for a bend (it would follow into the stope's far corner and call it the
+    drift's end). Straight on, along the axis it came in on, is a way of its own."""
+    for straight_on in (True, False):
+        cfg = PilotConfig() if straight_on else PilotConfig(straight_on_free_m=1e6)
+        pilot = Pilot(cfg)
+        ctl = Controller(VehicleConfig())
+        pilot.take(0.0, np.array([-20.0, 0.0]))
+        assert pilot._leg is not None
+        pilot._leg.path = [np.array([x, 0.0]) for x in np.arange(-20.0, where[0], 0.5)]
+        pilot.survey_here(0)
+        pts = STOPE - np.array(where)
+        sense = Sense(0, state(*where), np.eye(3) * 0.01, picture(pts, 0.0, ctl.config, 20.0), pts)
+        pilot.tick(sense)
+        sense.stamp_ns = round(10e9)
+        goal = pilot.tick(sense)
+        if not straight_on:  # the old reading: a bend into the stope
+            assert pilot.arrival is None
+            assert isinstance(goal, Turn)
+            assert -70.0 < math.degrees(pilot.axis) < -30.0
+            continue
+        arrival = pilot.arrival
+        assert arrival is not None
+        assert arrival.kind == "junction"
+        got = [math.degrees(h) for h in arrival.headings_rad]
+        assert any(abs(g) <= 6.0 for g in got)  # the drift going on
+        assert any(-70.0 < g < -30.0 for g in got)  # the stope
+        assert any(abs(g) > 150.0 for g in got)  # the way back
+
+
+def test_straight_on_is_not_added_at_a_bend_or_in_a_plain_tunnel() -> None:
+    """A bend's outer wall is close straight on, and a plain tunnel's opening is
+    already centred on the axis: neither gains a way."""
+    bend = walls(((-30, 2), (2, 2)), ((2, 2), (9, 9)), ((-30, -2), (6, -2)), ((6, -2), (13, 5)))
+    ctl = Controller(VehicleConfig())
+    for points in (bend, TUNNEL):
+        pilot = Pilot()
+        pilot.take(0.0, np.array([-20.0, 0.0]))
+        pic = picture(points, 0.0, ctl.config, 20.0)
+        directions = [wrap(o.heading_rad) for o in pic.openings_world]
+        assert pilot._straight_on(pic, directions) == []
