@@ -74,6 +74,14 @@ EDGE_ANCHORS = 3  # tunnels whose landmarks' shared error the filter holds as a 
 ROOM_SPUR_M = 12.0  # a dead end at most this far along a new tunnel from a junction ...
 ROOM_WIDTH_M = 7.0  # ... in a space at least this wide across it is a room off a tunnel
 SLIDE_FIX_SIGMA_M = 1.5  # a slide image places the vehicle to about a metre along
+# A slide-image fix that moves the estimate further than this along a known tunnel is
+# applied only once another landmark of the tunnel, matched within the time below,
+# asks for the same correction to within the tolerance below: in a long, uniform drift
+# one image is alike along metres of it, and one wrong match inside a wide gate moved
+# the estimate 15 m along the tunnel.
+SLIDE_FIX_CONFIRM_M = 3.0
+SLIDE_FIX_AGREE_M = 1.5
+SLIDE_FIX_CONFIRM_S = 60.0
 HEIGHT_WINDOW = 150  # radial scans (a turn in 2 s): the last ~5 min of tunnel followed
 
 
@@ -194,6 +202,7 @@ class Agent:
             "landmark_matches": 0,
             "landmark_matches_inconsistent": 0,
             "landmark_matches_far": 0,
+            "landmark_fixes_unconfirmed": 0,
             "unexpected_places": 0,
             "rooms": 0,
         }
@@ -206,6 +215,9 @@ class Agent:
         # tunnel id -> (the filter's anchor for its landmarks' shared error, the
         # covariance of the landmark used last), least recently used first
         self._anchors: dict[int, tuple[int, FloatArray]] = {}
+        # large slide-image corrections waiting for a second landmark to agree:
+        # (stamp, tunnel, landmark, correction x, y)
+        self._unconfirmed: list[tuple[int, int, int, FloatArray]] = []
         self._dock_deadline = 0
         self._settle_from: int | None = None
         self._radial_pending: list[RadialSonarScan] = []
@@ -440,11 +452,48 @@ class Agent:
             self.counts["landmark_matches_far"] += 1
             return
         target = node.xyz[:2] + (np.array([p.x, p.y]) - centre)
+        tunnel = edge_id if node.edge is None else node.edge
+        if not self._fix_confirmed(image.stamp_ns, tunnel, lm, target - np.array([p.x, p.y])):
+            self.counts["landmark_fixes_unconfirmed"] += 1
+            return
         # position only: yaw is left to the filter
         R = np.diag([SLIDE_FIX_SIGMA_M**2, SLIDE_FIX_SIGMA_M**2, 1e4])
-        anchor = self._edge_anchor(edge_id if node.edge is None else node.edge, node)
+        anchor = self._edge_anchor(tunnel, node)
         outcome = nav.update_pose([float(target[0]), float(target[1]), p.yaw], R, anchor=anchor)
         self._record_fix(image.stamp_ns, outcome, f"landmark {lm} (KL {dist:.2f})", landmark=lm)
+
+    def _fix_confirmed(
+        self, stamp_ns: int, tunnel: int, landmark: int, correction: FloatArray
+    ) -> bool:
+        """Whether a slide-image fix asking the estimate to move by ``correction`` may
+        be applied: small ones always; a large one (:data:`SLIDE_FIX_CONFIRM_M`) only
+        when another landmark of the same tunnel, matched lately, asked for the same
+        correction (:data:`SLIDE_FIX_AGREE_M`). The same landmark again does not count:
+        matched a few metres on, it asks for a correction a few metres different, and
+        matched where the vehicle stood it is the same evidence twice. Until confirmed
+        the fix is kept as a candidate; any fix applied clears the candidates (their
+        corrections were measured against the estimate before it)."""
+        horizon = stamp_ns - round(SLIDE_FIX_CONFIRM_S * NS)
+        self._unconfirmed = [c for c in self._unconfirmed if c[0] >= horizon and c[1] == tunnel]
+        if float(np.hypot(correction[0], correction[1])) > SLIDE_FIX_CONFIRM_M:
+            agree = any(
+                c[2] != landmark
+                and float(np.hypot(*(c[3] - correction))) <= SLIDE_FIX_AGREE_M
+                for c in self._unconfirmed
+            )
+            if not agree:
+                self._unconfirmed.append((stamp_ns, tunnel, landmark, correction.copy()))
+                self.log(
+                    stamp_ns,
+                    "fix_unconfirmed",
+                    f"landmark {landmark} asks for a {np.hypot(*correction):.1f} m correction:"
+                    " waiting for another landmark to agree",
+                    landmark=landmark,
+                    correction_m=[round(float(v), 2) for v in correction],
+                )
+                return False
+        self._unconfirmed = []
+        return True
 
     def _edge_anchor(self, edge_id: int, landmark: Any) -> int:
         """The filter's anchor for the shared error of a tunnel's landmarks.
@@ -1191,9 +1240,16 @@ class Agent:
         if trav is None:
             return fallback
         back = self.map.route_length(trav.from_node, tether)
-        if back is None:
-            return fallback
-        return back + self.pilot.travelled_m
+        ways = [] if back is None else [back + self.pilot.travelled_m]
+        edge = None if trav.edge is None else self.map.edges.get(trav.edge)
+        if edge is not None and trav.expect is not None:
+            # on a known tunnel: on to the place at its end may be the shorter way
+            # (driving a long tunnel toward home, the way back to where it began
+            # grows with every metre while the way home shrinks)
+            ahead = self.map.route_length(trav.expect, tether)
+            if ahead is not None:
+                ways.append(ahead + max(0.0, edge.length_m - self.pilot.travelled_m))
+        return min(ways) if ways else fallback
 
     def begin_return(self) -> None:
         self.plan = []

@@ -115,6 +115,50 @@ def test_fixes_on_one_tunnel_share_one_anchor_and_count_its_error_once() -> None
     assert list(agent._anchors) == [8, 9, 10]
 
 
+def test_a_large_correction_waits_for_a_second_landmark_to_agree() -> None:
+    """In a long uniform drift one slide image is alike along metres of it: a fix that
+    would move the estimate 8 m is applied only when another landmark of the tunnel
+    asks for the same move; the same landmark again, or one asking for another move,
+    does not confirm it. A small correction is applied at once."""
+    agent = agent_at_start()
+    nav = agent.navigator.nav
+    nav._kf.P[:2, :2] += 36.0 * np.eye(2)  # 6 m uncertain: an 8 m move is inside the gate
+    p = nav.pose()
+    lms = [
+        agent.map.add_landmark(
+            np.array([p.x + 5.0 * k, p.y, p.z]), np.diag([1.0, 1.0, 1e-4]), 0, k, 5.0 * k
+        )
+        for k in range(4)
+    ]
+    agent.map.edges[7] = SimpleNamespace(landmarks=lms)  # type: ignore[assignment]
+
+    def match(k: int, offset_m: float, t_s: float) -> None:
+        # the current image's middle placed offset_m beyond landmark k's by the estimate
+        lm = lms[k]
+        agent._best_matches = lambda image, allowed, lm=lm: [(0.1, lm)]  # type: ignore[misc]
+        centre = np.array([p.x + 5.0 * k + offset_m, p.y, p.z])
+        image = SimpleNamespace(centre_world=centre, stamp_ns=round(t_s * 1e9))
+        agent._relocalise_on_edge(image, 7)  # type: ignore[arg-type]
+
+    match(0, 8.0, 10.0)
+    assert agent.counts["relocalisations"] == 0
+    match(0, 8.0, 12.0)  # the same landmark again: the same evidence
+    assert agent.counts["relocalisations"] == 0
+    match(1, 14.0, 14.0)  # another landmark, another move (6 m apart): no
+    assert agent.counts["relocalisations"] == 0
+    assert agent.counts["landmark_fixes_unconfirmed"] == 3
+    match(2, 8.5, 16.0)  # another landmark asking for the same 8 m move: applied
+    assert agent.counts["relocalisations"] == 1
+    assert nav.pose().x < p.x - 4.0
+    # candidates older than the confirmation window do not confirm
+    match(3, 9.0, 20.0)
+    match(1, 9.0, 20.0 + 61.0)
+    assert agent.counts["relocalisations"] == 1
+    # a small correction needs no second opinion
+    match(3, 1.0, 90.0)
+    assert agent.counts["relocalisations"] == 2
+
+
 def _dead_end_walls() -> np.ndarray:
     """A 3 m wide tunnel along x ending in a wall at x = 1 (the tether's dead end),
     world frame, with a recess in one wall so the along-tunnel position is seen."""
@@ -224,3 +268,34 @@ def test_a_known_place_is_found_over_the_uncertainty_not_only_at_the_estimate() 
     assert any(e.kind == "place_found" for e in agent.events)
     agent, place, arrival = setup(0.3)
     assert agent._find_place(place, arrival) is None
+
+
+def test_the_way_home_along_a_known_tunnel_toward_home_shrinks_as_it_is_driven() -> None:
+    """Driving a known 400 m tunnel from its far end toward the junction on the way
+    home, the way home is on to the junction and home from there, not back to where
+    the tunnel began (which grows with every metre): the guard fired 1,000 m early."""
+    from autonomy.agent import Traversal
+
+    agent = agent_at_start()
+    m = agent.map
+    cov = np.eye(3) * 0.01
+
+    def place(kind: str, x: float, headings: list[float]) -> int:
+        return m.add_place(kind, np.array([x, 0.0, -5.0]), cov, 0, headings)  # type: ignore[arg-type]
+
+    tether, junction, far = (
+        place("tether", 0.0, [0.0]),
+        place("junction", 50.0, [np.pi, 0.0]),
+        place("dead_end", 450.0, [np.pi]),
+    )
+    line = lambda a, b: np.column_stack([np.linspace(a, b, 20), np.zeros(20)])  # noqa: E731
+    m.connect(tether, 0, junction, 0, line(0.0, 50.0))
+    tunnel = m.connect(junction, 1, far, 0, line(50.0, 450.0))
+    agent.at_node = None
+    agent.traversal = Traversal(far, 0, tunnel, junction)
+    agent.pilot.take(np.pi, np.array([450.0, 0.0]))
+    agent.pilot._leg.travelled_m = 300.0  # type: ignore[union-attr]
+    home = agent.home_distance_m()
+    assert home == pytest.approx(50.0 + 100.0, abs=1.0)
+    agent.traversal = Traversal(junction, 1, tunnel, far)  # outbound on it: back is shorter
+    assert agent.home_distance_m() == pytest.approx(50.0 + 300.0, abs=1.0)
