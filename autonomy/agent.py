@@ -477,8 +477,7 @@ class Agent:
         self._unconfirmed = [c for c in self._unconfirmed if c[0] >= horizon and c[1] == tunnel]
         if float(np.hypot(correction[0], correction[1])) > SLIDE_FIX_CONFIRM_M:
             agree = any(
-                c[2] != landmark
-                and float(np.hypot(*(c[3] - correction))) <= SLIDE_FIX_AGREE_M
+                c[2] != landmark and float(np.hypot(*(c[3] - correction))) <= SLIDE_FIX_AGREE_M
                 for c in self._unconfirmed
             )
             if not agree:
