@@ -80,6 +80,11 @@ SLIDE_FIX_SIGMA_M = 1.5  # a slide image places the vehicle to about a metre alo
 # one image is alike along metres of it, and one wrong match inside a wide gate moved
 # the estimate 15 m along the tunnel.
 SLIDE_FIX_CONFIRM_M = 3.0
+# A slide-image match on a known tunnel must also agree with the distance driven along
+# it: the landmark's place along the tunnel's stored path within this much (plus the
+# share below of the distance driven) of where the odometry has the vehicle's image.
+SLIDE_FIX_ALONG_M = 6.0
+SLIDE_FIX_ALONG_SHARE = 0.05
 SLIDE_FIX_AGREE_M = 1.5
 SLIDE_FIX_CONFIRM_S = 60.0
 HEIGHT_WINDOW = 150  # radial scans (a turn in 2 s): the last ~5 min of tunnel followed
@@ -106,6 +111,7 @@ class Traversal:
     expect: int | None
     landmarks: list[int] = field(default_factory=list)
     evidence: dict[int, int] = field(default_factory=dict)  # tunnel id -> slide-image matches
+    pushed_m: float = 0.0  # driven on this tunnel before the pilot's last fresh start
 
 
 @dataclass
@@ -132,6 +138,18 @@ def _same_openings(branches: list[Any], headings: list[float], tol: float, slack
         return False
     few, many = (stored, headings) if len(stored) <= len(headings) else (headings, stored)
     return all(min(abs(wrap(h - g)) for g in many) <= tol for h in few)
+
+
+def _along_path(path: FloatArray, s: FloatArray, xy: FloatArray) -> float:
+    """Distance along a polyline (``s``: its cumulative lengths) of the point on it
+    nearest ``xy``."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+    t = np.clip(np.einsum("ij,ij->i", xy - a, ab) / den, 0.0, 1.0)
+    foot = a + t[:, None] * ab
+    k = int(np.argmin(np.linalg.norm(foot - xy, axis=1)))
+    return float(s[k] + t[k] * math.sqrt(float(den[k])))
 
 
 def _start_heading(path_xy: FloatArray, reach_m: float = 4.0) -> float:
@@ -203,6 +221,7 @@ class Agent:
             "landmark_matches_inconsistent": 0,
             "landmark_matches_far": 0,
             "landmark_fixes_unconfirmed": 0,
+            "landmark_matches_off_track": 0,
             "unexpected_places": 0,
             "rooms": 0,
         }
@@ -451,6 +470,10 @@ class Agent:
         if m2 > chi2.ppf(self.loop.gate_quantile, 2):
             self.counts["landmark_matches_far"] += 1
             return
+        along = self._along_mismatch_m(edge, node.xyz[:2], np.array([p.x, p.y]) - centre)
+        if along is not None and along > 0.0:
+            self.counts["landmark_matches_off_track"] += 1
+            return
         target = node.xyz[:2] + (np.array([p.x, p.y]) - centre)
         tunnel = edge_id if node.edge is None else node.edge
         if not self._fix_confirmed(image.stamp_ns, tunnel, lm, target - np.array([p.x, p.y])):
@@ -461,6 +484,36 @@ class Agent:
         anchor = self._edge_anchor(tunnel, node)
         outcome = nav.update_pose([float(target[0]), float(target[1]), p.yaw], R, anchor=anchor)
         self._record_fix(image.stamp_ns, outcome, f"landmark {lm} (KL {dist:.2f})", landmark=lm)
+
+    def _along_mismatch_m(
+        self, edge: Any, landmark_xy: FloatArray, centre_to_vehicle: FloatArray
+    ) -> float | None:
+        """How far (m) beyond the allowance a landmark matched on the tunnel being
+        driven is from where the odometry puts the current image along the tunnel
+        (positive: not where it can be; None: nothing to compare, e.g. not driving it).
+
+        Both positions are taken along the tunnel's stored path: the landmark's by
+        projecting its stored position onto the path (stored together, in the same
+        frame), the image's by the distance driven since leaving the place at one end,
+        less the image's middle's lag behind the vehicle. A slide image in a long,
+        uniform drift is alike along tens of metres, and such a match, inside the wide
+        gate of an uncertain estimate, moved the estimate 15-28 m along the tunnel; the
+        distance driven along a known tunnel is good to a few per cent."""
+        trav = self.traversal
+        path = getattr(edge, "path_xy", None)
+        if trav is None or trav.edge != getattr(edge, "id", None) or path is None:
+            return None
+        path = np.asarray(path, dtype=np.float64)
+        if len(path) < 2:
+            return None
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        driven = trav.pushed_m + self.pilot.travelled_m
+        lag = float(np.hypot(centre_to_vehicle[0], centre_to_vehicle[1]))
+        forward = trav.from_node == edge.a
+        image_s = driven - lag if forward else float(s[-1]) - driven + lag
+        landmark_s = _along_path(path, s, landmark_xy)
+        allowance = SLIDE_FIX_ALONG_M + SLIDE_FIX_ALONG_SHARE * driven
+        return abs(image_s - landmark_s) - allowance
 
     def _fix_confirmed(
         self, stamp_ns: int, tunnel: int, landmark: int, correction: FloatArray
@@ -728,6 +781,7 @@ class Agent:
                             # it, still expecting the place at its end.
                             pos, _ = self._pose_now()
                             self._squeeze_from = pos[:2].copy()
+                            trav.pushed_m += self.pilot.travelled_m
                             on = wrap(arrival.arrived_heading_rad + math.pi)
                             guide = self._guide(edge.id, trav.from_node, on, pos[:2])
                             self.pilot.take(on, pos[:2], quiet_m=3.0, guide=guide)

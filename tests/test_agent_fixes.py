@@ -299,3 +299,47 @@ def test_the_way_home_along_a_known_tunnel_toward_home_shrinks_as_it_is_driven()
     assert home == pytest.approx(50.0 + 100.0, abs=1.0)
     agent.traversal = Traversal(junction, 1, tunnel, far)  # outbound on it: back is shorter
     assert agent.home_distance_m() == pytest.approx(50.0 + 300.0, abs=1.0)
+
+
+def test_a_match_must_agree_with_the_distance_driven_along_the_tunnel() -> None:
+    """On a known 100 m tunnel, 52.5 m driven from one end (the image's middle 2.5 m
+    behind the vehicle, at 50 m along): a landmark stored at 50 m along is where it can
+    be; one at 80 m (or 20 m driving the other way) is a uniform drift's look-alike,
+    inside the wide gate of an uncertain estimate, and is not used."""
+    from autonomy.agent import Traversal
+
+    agent = agent_at_start()
+    nav = agent.navigator.nav
+    nav._kf.P[:2, :2] += 2500.0 * np.eye(2)  # 50 m uncertain: all inside the gate
+    m = agent.map
+    cov = np.eye(3) * 0.01
+    a = m.add_place("junction", np.array([0.0, 0.0, -5.0]), cov, 0, [0.0])
+    b = m.add_place("dead_end", np.array([100.0, 0.0, -5.0]), cov, 0, [np.pi])
+    lms = {
+        s: m.add_landmark(np.array([s, 0.0, -5.0]), np.diag([1.0, 1.0, 1e-4]), 0, int(s), s)
+        for s in (20.0, 50.0, 80.0)
+    }
+    path = np.column_stack([np.linspace(0.0, 100.0, 201), np.zeros(201)])
+    tunnel = m.connect(a, 0, b, 0, path, list(lms.values()))
+
+    def match(s: float, from_node: int) -> None:
+        lm = lms[s]
+        agent._best_matches = lambda image, allowed, lm=lm: [(0.1, lm)]  # type: ignore[misc]
+        p = nav.pose()
+        ahead = 1.0 if from_node == a else -1.0
+        centre = np.array([p.x - 2.5 * ahead, p.y, p.z])
+        image = SimpleNamespace(centre_world=centre, stamp_ns=round(10e9))
+        agent._relocalise_on_edge(image, tunnel)  # type: ignore[arg-type]
+
+    for from_node, good, bad in ((a, 50.0, 80.0), (b, 50.0, 20.0)):
+        agent.traversal = Traversal(from_node, 0, tunnel, b if from_node == a else a)
+        agent.pilot.take(0.0, np.zeros(2))
+        agent.pilot._leg.travelled_m = 40.0  # type: ignore[union-attr]
+        agent.traversal.pushed_m = 12.5  # driven before a push on past rubble
+        before = agent.counts["landmark_matches_off_track"]
+        agent._unconfirmed = []
+        match(bad, from_node)
+        assert agent.counts["landmark_matches_off_track"] == before + 1
+        match(good, from_node)
+        assert agent.counts["landmark_matches_off_track"] == before + 1
+        assert agent.counts["landmark_fixes_unconfirmed"] + agent.counts["relocalisations"] > 0
