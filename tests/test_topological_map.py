@@ -105,8 +105,8 @@ def arrival(
     )
 
 
-def test_a_loop_back_to_a_junction_closes() -> None:
-    agent = make_agent()
+def surveyed_junction(agent: Agent) -> tuple[int, np.ndarray]:
+    """A crossroads at the origin on the agent's map, with its survey; and its walls."""
     walls = cross_walls(0.0, 0.0)
     j = agent.map.add_place(
         "junction",
@@ -117,6 +117,12 @@ def test_a_loop_back_to_a_junction_closes() -> None:
         scan_points=body(walls, np.zeros(3)),
         scan_pose=np.zeros(3),
     )
+    return j, walls
+
+
+def test_a_loop_back_to_a_junction_closes() -> None:
+    agent = make_agent()
+    j, walls = surveyed_junction(agent)
     agent.traversal = Traversal(j, 1, None, None)
     # back after a loop, 0.4 m off and turned 20 degrees, in through the east branch
     pose = np.array([0.4, -0.3, math.radians(200)])
@@ -159,16 +165,7 @@ def test_a_repetitive_tunnel_with_two_junctions_alike_does_not_close() -> None:
 
 def test_a_junction_alike_but_far_from_where_odometry_puts_it_does_not_close() -> None:
     agent = make_agent()
-    walls = cross_walls(0.0, 0.0)
-    j = agent.map.add_place(
-        "junction",
-        np.array([0.0, 0, -30]),
-        np.diag([0.2, 0.2, 0.01]),
-        0,
-        CROSS,
-        scan_points=body(walls, np.zeros(3)),
-        scan_pose=np.zeros(3),
-    )
+    j, walls = surveyed_junction(agent)
     agent.traversal = Traversal(j, 1, None, None)
     far = np.array([60.0, 0.0, 0.0])
     new = agent._new_place(arrival(walls + far[:2], far, CROSS, math.pi), agent.traversal)
@@ -178,16 +175,7 @@ def test_a_junction_alike_but_far_from_where_odometry_puts_it_does_not_close() -
 
 def test_a_junction_with_other_openings_does_not_close() -> None:
     agent = make_agent()
-    walls = cross_walls(0.0, 0.0)
-    j = agent.map.add_place(
-        "junction",
-        np.array([0.0, 0, -30]),
-        np.diag([0.2, 0.2, 0.01]),
-        0,
-        CROSS,
-        scan_points=body(walls, np.zeros(3)),
-        scan_pose=np.zeros(3),
-    )
+    j, walls = surveyed_junction(agent)
     agent.traversal = Traversal(j, 1, None, None)
     tee = [0.0, math.pi / 2, math.pi]  # three openings where the stored place has four
     new = agent._new_place(arrival(walls, np.array([0.3, 0.0, 0.0]), tee, math.pi), agent.traversal)
@@ -344,16 +332,7 @@ def test_a_loop_back_with_the_estimate_metres_off_closes_through_the_guess_grid(
     from navigation.models import X, Y
 
     agent = make_agent()
-    walls = cross_walls(0.0, 0.0)
-    j = agent.map.add_place(
-        "junction",
-        np.array([0.0, 0, -30]),
-        np.diag([0.2, 0.2, 0.01]),
-        0,
-        CROSS,
-        scan_points=body(walls, np.zeros(3)),
-        scan_pose=np.zeros(3),
-    )
+    j, walls = surveyed_junction(agent)
     P = agent.navigator.nav._kf.P
     P[X, X], P[Y, Y] = 1.5**2, 1.5**2
     true_pose = np.array([0.3, -0.2, math.radians(180)])
