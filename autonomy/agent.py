@@ -44,7 +44,7 @@ from hil.simulator import SimulatorConfig
 from navigation.models import YAW, X, Y, Z
 from navigation.pipeline import Navigator
 from navigation.scan_matching import NoRegistration, compose, register_points, relative_pose
-from navigation.topological_map import LoopClosure, TopologicalMap, wrap
+from navigation.topological_map import Edge, LoopClosure, TopologicalMap, wrap
 from perception.builder import SlideImageBuilder
 from perception.config import LibraryConfig, SlideImageConfig
 from perception.library import DescriptorLibrary
@@ -80,13 +80,13 @@ SLIDE_FIX_SIGMA_M = 1.5  # a slide image places the vehicle to about a metre alo
 # one image is alike along metres of it, and one wrong match inside a wide gate moved
 # the estimate 15 m along the tunnel.
 SLIDE_FIX_CONFIRM_M = 3.0
+SLIDE_FIX_AGREE_M = 1.5
+SLIDE_FIX_CONFIRM_S = 60.0
 # A slide-image match on a known tunnel must also agree with the distance driven along
 # it: the landmark's place along the tunnel's stored path within this much (plus the
 # share below of the distance driven) of where the odometry has the vehicle's image.
 SLIDE_FIX_ALONG_M = 6.0
 SLIDE_FIX_ALONG_SHARE = 0.05
-SLIDE_FIX_AGREE_M = 1.5
-SLIDE_FIX_CONFIRM_S = 60.0
 HEIGHT_WINDOW = 150  # radial scans (a turn in 2 s): the last ~5 min of tunnel followed
 
 
@@ -486,7 +486,7 @@ class Agent:
         self._record_fix(image.stamp_ns, outcome, f"landmark {lm} (KL {dist:.2f})", landmark=lm)
 
     def _along_mismatch_m(
-        self, edge: Any, landmark_xy: FloatArray, centre_to_vehicle: FloatArray
+        self, edge: Edge, landmark_xy: FloatArray, centre_to_vehicle: FloatArray
     ) -> float | None:
         """How far (m) beyond the allowance a landmark matched on the tunnel being
         driven is from where the odometry puts the current image along the tunnel
@@ -500,14 +500,13 @@ class Agent:
         gate of an uncertain estimate, moved the estimate 15-28 m along the tunnel; the
         distance driven along a known tunnel is good to a few per cent."""
         trav = self.traversal
-        path = getattr(edge, "path_xy", None)
-        if trav is None or trav.edge != getattr(edge, "id", None) or path is None:
+        if trav is None or trav.edge != edge.id:
             return None
-        path = np.asarray(path, dtype=np.float64)
+        path = np.asarray(edge.path_xy, dtype=np.float64)
         if len(path) < 2:
             return None
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
-        driven = trav.pushed_m + self.pilot.travelled_m
+        driven = self._driven_m(trav)
         lag = float(np.hypot(centre_to_vehicle[0], centre_to_vehicle[1]))
         forward = trav.from_node == edge.a
         image_s = driven - lag if forward else float(s[-1]) - driven + lag
@@ -1293,7 +1292,8 @@ class Agent:
         if trav is None:
             return fallback
         back = self.map.route_length(trav.from_node, tether)
-        ways = [] if back is None else [back + self.pilot.travelled_m]
+        driven = self._driven_m(trav)
+        ways = [] if back is None else [back + driven]
         edge = None if trav.edge is None else self.map.edges.get(trav.edge)
         if edge is not None and trav.expect is not None:
             # on a known tunnel: on to the place at its end may be the shorter way
@@ -1301,8 +1301,13 @@ class Agent:
             # grows with every metre while the way home shrinks)
             ahead = self.map.route_length(trav.expect, tether)
             if ahead is not None:
-                ways.append(ahead + max(0.0, edge.length_m - self.pilot.travelled_m))
+                ways.append(ahead + max(0.0, edge.length_m - driven))
         return min(ways) if ways else fallback
+
+    def _driven_m(self, trav: Traversal) -> float:
+        """Distance driven on this traversal (across the pilot's fresh starts when it
+        pushed on past a false dead end)."""
+        return trav.pushed_m + self.pilot.travelled_m
 
     def begin_return(self) -> None:
         self.plan = []

@@ -297,7 +297,11 @@ def test_the_way_home_along_a_known_tunnel_toward_home_shrinks_as_it_is_driven()
     agent.pilot._leg.travelled_m = 300.0  # type: ignore[union-attr]
     home = agent.home_distance_m()
     assert home == pytest.approx(50.0 + 100.0, abs=1.0)
+    agent.pilot._leg.travelled_m = 200.0  # type: ignore[union-attr]
+    agent.traversal.pushed_m = 100.0  # the same 300 m, across a push on past rubble
+    assert agent.home_distance_m() == pytest.approx(home)
     agent.traversal = Traversal(junction, 1, tunnel, far)  # outbound on it: back is shorter
+    agent.pilot._leg.travelled_m = 300.0  # type: ignore[union-attr]
     assert agent.home_distance_m() == pytest.approx(50.0 + 300.0, abs=1.0)
 
 
