@@ -268,8 +268,11 @@ class Pose(NamedTuple):
 EventKey = tuple[int, int, int]  # (stamp_ns, 0 for IMU steps else 1, arrival number)
 
 
-@dataclass(frozen=True, slots=True)
-class _Snapshot:
+class _Snapshot(NamedTuple):
+    """The filter after an event. It holds the state's arrays themselves, not copies:
+    every step makes new ones (nothing writes into ``x`` or ``P`` in place once the
+    filter holds them), so a snapshot stays what it was when it was taken."""
+
     t_ns: int
     x: FloatArray
     P: FloatArray
@@ -377,49 +380,36 @@ def _covariance3(R: FloatArray, *, symmetric: bool) -> FloatArray | None:
         c = g = 0.5 * (c + g)
         f = h = 0.5 * (f + h)
     S = [[a, b, c], [d, e, f], [g, h, i]]
-    if _inverse_cholesky(S) is None:
+    if _whitening3(S) is None:
         return None
     return R.copy() if exact else np.array(S)
 
 
-def _inverse_cholesky(S: list[list[float]]) -> list[list[float]] | None:
-    """``L^-1`` for the Cholesky factor ``S = L L'`` of a symmetric 1x1 or 3x3 matrix.
-
-    Plain floats (numpy's per-call overhead is most of the cost at these sizes); the
-    lower triangle of ``S`` is used. None when ``S`` is not positive definite. Larger
-    matrices go to numpy. ``L^-1`` whitens: ``L^-1 y`` has unit covariance when
-    ``y``'s is ``S``, so ``|L^-1 y|^2`` is ``y' S^-1 y``.
+def _whitening3(S: list[list[float]]) -> tuple[float, float, float, float, float, float] | None:
+    """``W = L^-1`` for the Cholesky factor ``S = L L'`` of a symmetric 3x3 matrix, as its
+    lower triangle row by row (w00, w10, w11, w20, w21, w22); None when ``S`` is not
+    positive definite. Plain floats: numpy's per-call overhead is most of the cost at
+    this size. ``W`` whitens: ``W y`` has unit covariance when ``y``'s is ``S``, so
+    ``|W y|^2`` is ``y' S^-1 y``. Only the lower triangle of ``S`` is read.
     """
-    m = len(S)
-    if m == 1:
-        s = S[0][0]
-        return [[1.0 / math.sqrt(s)]] if 0.0 < s < math.inf else None
-    if m == 3:
-        (a, _, _), (b, e, _), (c, f, i) = S
-        if not 0.0 < a < math.inf:
-            return None
-        l00 = math.sqrt(a)
-        l10, l20 = b / l00, c / l00
-        d11 = e - l10 * l10
-        if not 0.0 < d11 < math.inf:
-            return None
-        l11 = math.sqrt(d11)
-        l21 = (f - l20 * l10) / l11
-        d22 = i - l20 * l20 - l21 * l21
-        if not 0.0 < d22 < math.inf:
-            return None
-        m00, m11, m22 = 1.0 / l00, 1.0 / l11, 1.0 / math.sqrt(d22)
-        m10 = -l10 * m00 * m11
-        m21 = -l21 * m11 * m22
-        m20 = -(l20 * m00 + l21 * m10) * m22
-        return [[m00, 0.0, 0.0], [m10, m11, 0.0], [m20, m21, m22]]
-    S_arr = np.array(S)
-    try:
-        L = np.linalg.cholesky(S_arr)
-    except np.linalg.LinAlgError:
+    (a, _, _), (b, e, _), (c, f, i) = S
+    if not 0.0 < a < math.inf:
         return None
-    out: list[list[float]] = np.linalg.inv(L).tolist()
-    return out
+    l00 = math.sqrt(a)
+    l10, l20 = b / l00, c / l00
+    d11 = e - l10 * l10
+    if not 0.0 < d11 < math.inf:
+        return None
+    l11 = math.sqrt(d11)
+    l21 = (f - l20 * l10) / l11
+    d22 = i - l20 * l20 - l21 * l21
+    if not 0.0 < d22 < math.inf:
+        return None
+    m00, m11, m22 = 1.0 / l00, 1.0 / l11, 1.0 / math.sqrt(d22)
+    m10 = -l10 * m00 * m11
+    m21 = -l21 * m11 * m22
+    m20 = -(l20 * m00 + l21 * m10) * m22
+    return (m00, m10, m11, m20, m21, m22)
 
 
 def _key_of(event: _Event) -> EventKey:
@@ -1001,17 +991,15 @@ class NavigationFilter:
         assert self._t is not None
         x: FloatArray = self._kf.x
         P: FloatArray = self._kf.P
-        return _Snapshot(
-            self._t, x.copy(), P.copy(), tuple(self._clones), self._tilt, self._command
-        )
+        return _Snapshot(self._t, x, P, tuple(self._clones), self._tilt, self._command)
 
     def _restore(self, snapshot: _Snapshot) -> None:
         n = snapshot.x.shape[0]
         if self._kf.dim_x != n:
-            self._kf = _container(snapshot.x.copy(), snapshot.P.copy())
+            self._kf = _container(snapshot.x, snapshot.P)
         else:
-            self._kf.x = snapshot.x.copy()
-            self._kf.P = snapshot.P.copy()
+            self._kf.x = snapshot.x
+            self._kf.P = snapshot.P
         self._t = snapshot.t_ns
         self._clones = list(snapshot.clones)
         self._tilt = snapshot.tilt
@@ -1123,32 +1111,50 @@ class NavigationFilter:
             if threshold is not None and not u0 * u0 <= threshold:  # NaN fails too
                 return Outcome.REJECTED_GATE
             G = P_old[:, c : c + 1] * (h / root)
+            if not math.isfinite(float(G.sum()) * u0):
+                self._numerical_faults += 1
+                return Outcome.REJECTED_INVALID
             x_new: FloatArray = kf.x + G * u0
         else:
-            PHt = P_old.take(cols, axis=1) @ H.T  # (take: a third of fancy indexing's cost)
-            S = H @ PHt.take(cols, axis=0) + R
-            W = _inverse_cholesky(S.tolist())  # S = L L', W = L^-1
+            PHt = P_old.take(cols, axis=1).dot(H.T)  # (take: a third of fancy indexing's cost)
+            S = (H.dot(PHt.take(cols, axis=0)) + R).tolist()
+            if m != 3:
+                raise NavigationError(f"no update for {m} rows")
+            W = _whitening3(S)  # S = L L', W = L^-1 (lower triangle, row by row)
             if W is None:
                 self._numerical_faults += 1
                 return Outcome.REJECTED_INVALID
-            u = [sum(W[i][j] * y[j] for j in range(i + 1)) for i in range(m)]  # whitened y
-            if threshold is not None:
-                d2 = sum(v * v for v in u)  # y' S^-1 y
-                if not d2 <= threshold:  # NaN fails too
-                    return Outcome.REJECTED_GATE
-            # K = P H' S^-1 = G L^-1 with G = P H' L^-T, so K y = G u and K S K' = G G'
-            G = PHt @ np.array(W).T
-            x_new = kf.x + G @ np.array(u).reshape(m, 1)
-        P_new = P_old - G @ G.T
-        P_sym = (P_new + P_new.T) * 0.5
+            w00, w10, w11, w20, w21, w22 = W
+            y0, y1, y2 = y
+            u0 = w00 * y0  # u = W y: the whitened innovation, |u|^2 = y' S^-1 y
+            u1 = w10 * y0 + w11 * y1
+            u2 = w20 * y0 + w21 * y1 + w22 * y2
+            if threshold is not None and not u0 * u0 + u1 * u1 + u2 * u2 <= threshold:
+                return Outcome.REJECTED_GATE  # (NaN fails too)
+            # K = P H' S^-1 = G W with G = P H' W', so K y = G u and K S K' = G G'. The
+            # rows of [G | K y]' in one product: [W | W' u]' (P H')'.
+            v0 = w00 * u0 + w10 * u1 + w20 * u2  # W' u = S^-1 y
+            v1 = w11 * u1 + w21 * u2
+            v2 = w22 * u2
+            if not math.isfinite(v0 + v1 + v2):
+                self._numerical_faults += 1
+                return Outcome.REJECTED_INVALID
+            WV = np.array([[w00, 0.0, 0.0], [w10, w11, 0.0], [w20, w21, w22], [v0, v1, v2]])
+            GKt = WV.dot(PHt.T)
+            G = GKt[:3].T
+            x_new = kf.x + GKt[3].reshape(-1, 1)
+        # finite: x and P were, and G G' <= P (the posterior is positive semi-definite)
+        P_new = P_old - G.dot(G.T)
+        P_sym = P_new + P_new.T
+        P_sym *= 0.5
         flat = x_new.reshape(-1)
-        for k in (YAW, *range(N_STATE + 2, flat.shape[0], 3)):  # yaw, then the clones'
-            v = float(flat[k])
-            if not -math.pi <= v < math.pi:
-                flat[k] = wrap_angle(v)
-        if not math.isfinite(float(P_sym.sum()) + float(flat.sum())):
-            self._numerical_faults += 1
-            return Outcome.REJECTED_INVALID
+        v = float(flat[YAW])
+        if not -math.pi <= v < math.pi:
+            flat[YAW] = wrap_angle(v)
+        if flat.shape[0] > N_STATE:  # the clones' yaws
+            for j, v in enumerate(flat[N_STATE + 2 :: 3].tolist()):
+                if not -math.pi <= v < math.pi:
+                    flat[N_STATE + 2 + 3 * j] = wrap_angle(v)
         # the state stays in filterpy's container
         kf.x = x_new
         kf.P = P_sym

@@ -29,6 +29,14 @@ def agent_at_start() -> Agent:
     return agent
 
 
+def _add_xy_variance(nav: Any, variance_m2: float) -> None:
+    """Make the filter's x and y that much less certain (a new P: the filter never
+    writes into the one it holds, and its snapshots share it)."""
+    P = nav._kf.P.copy()
+    P[:2, :2] += variance_m2 * np.eye(2)
+    nav._kf.P = P
+
+
 def fix_target(agent: Agent, landmark_xyz: list[float], image_centre: list[float]) -> Any:
     """Where a fix from a landmark matched on edge 7 puts the vehicle."""
     lm = agent.map.add_landmark(
@@ -78,7 +86,7 @@ def test_fixes_on_one_tunnel_share_one_anchor_and_count_its_error_once() -> None
     a third tunnel beyond the kept ones drops the oldest anchor."""
     agent = agent_at_start()
     nav = agent.navigator.nav
-    nav._kf.P[:2, :2] += 9.0 * np.eye(2)  # the vehicle 3 m uncertain, as after a long way
+    _add_xy_variance(nav, 9.0)  # the vehicle 3 m uncertain, as after a long way
     p = nav.pose()
     lms = [
         agent.map.add_landmark(
@@ -122,7 +130,7 @@ def test_a_large_correction_waits_for_a_second_landmark_to_agree() -> None:
     does not confirm it. A small correction is applied at once."""
     agent = agent_at_start()
     nav = agent.navigator.nav
-    nav._kf.P[:2, :2] += 36.0 * np.eye(2)  # 6 m uncertain: an 8 m move is inside the gate
+    _add_xy_variance(nav, 36.0)  # 6 m uncertain: an 8 m move is inside the gate
     p = nav.pose()
     lms = [
         agent.map.add_landmark(
@@ -314,7 +322,7 @@ def test_a_match_must_agree_with_the_distance_driven_along_the_tunnel() -> None:
 
     agent = agent_at_start()
     nav = agent.navigator.nav
-    nav._kf.P[:2, :2] += 2500.0 * np.eye(2)  # 50 m uncertain: all inside the gate
+    _add_xy_variance(nav, 2500.0)  # 50 m uncertain: all inside the gate
     m = agent.map
     cov = np.eye(3) * 0.01
     a = m.add_place("junction", np.array([0.0, 0.0, -5.0]), cov, 0, [0.0])

@@ -20,7 +20,7 @@ from navigation.ekf import (
     NavigationFilter,
     Outcome,
     _covariance3,
-    _inverse_cholesky,
+    _whitening3,
     depth_sigma_m,
 )
 from navigation.errors import NavigationInputError
@@ -147,27 +147,23 @@ def test_the_plain_float_linearisation_is_the_array_functions() -> None:
 
 def test_the_plain_float_cholesky_whitens_and_refuses_what_is_not_positive_definite() -> None:
     rng = np.random.default_rng(15)
-    for m in (1, 3, 4):
-        for _ in range(30):
-            A = rng.normal(size=(m, m))
-            S = A @ A.T + 1e-3 * np.eye(m)
-            W = _inverse_cholesky(S.tolist())
-            assert W is not None
-            W_arr = np.array(W)
-            np.testing.assert_allclose(W_arr @ S @ W_arr.T, np.eye(m), atol=1e-9)
-            assert np.allclose(np.triu(W_arr, 1), 0.0)  # lower triangular
+    for _ in range(30):
+        A = rng.normal(size=(3, 3))
+        S = A @ A.T + 1e-3 * np.eye(3)
+        W = _whitening3(S.tolist())
+        assert W is not None
+        w00, w10, w11, w20, w21, w22 = W
+        W_arr = np.array([[w00, 0.0, 0.0], [w10, w11, 0.0], [w20, w21, w22]])  # lower
+        np.testing.assert_allclose(W_arr @ S @ W_arr.T, np.eye(3), atol=1e-9)
     for bad in (
-        [[0.0]],
-        [[-1.0]],
-        [[math.nan]],
-        [[math.inf]],
         [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]],  # indefinite
         [[1.0, 0.0, 0.0], [0.0, 1.0, 1.0], [0.0, 1.0, 1.0]],  # singular
         [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, math.nan]],
+        [[math.inf, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
     ):
-        assert _inverse_cholesky(bad) is None, bad
-        if len(bad) == 3:
-            assert _covariance3(np.array(bad), symmetric=False) is None
+        assert _whitening3(bad) is None, bad
+        assert _covariance3(np.array(bad), symmetric=False) is None
     tilted = np.array([[2e-3, 4e-4, 1e-5], [4e-4 + 1e-10, 1e-3, -2e-5], [1e-5, -2e-5, 3e-5]])
     assert _covariance3(tilted, symmetric=True) is None  # asymmetric beyond 1e-9
     fixed = _covariance3(tilted, symmetric=False)
@@ -478,6 +474,43 @@ def test_a_late_depth_replays_later_clones_and_relative_poses() -> None:
     np.testing.assert_allclose(late.x, on_time.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(late.P, on_time.P, rtol=0, atol=1e-15)
     assert late.stats == on_time.stats
+
+
+def test_snapshots_share_the_states_arrays_and_no_step_writes_into_them() -> None:
+    """The event log keeps the filter's own arrays, not copies; every step must make new
+    ones, or a replay would start from a state that was changed after it was logged."""
+    taken: list[tuple[object, np.ndarray, np.ndarray]] = []
+    original = NavigationFilter._snap
+
+    def recording(self: NavigationFilter) -> object:
+        snapshot = original(self)
+        taken.append((snapshot, snapshot.x.copy(), snapshot.P.copy()))
+        return snapshot
+
+    NavigationFilter._snap = recording  # type: ignore[method-assign]
+    try:
+        state: dict[str, int] = {}
+        _dive(
+            {
+                50: [lambda f: state.setdefault("a", f.clone_pose())],
+                120: [lambda f: state.setdefault("anchor", f.add_anchor(np.eye(3)))],
+                200: [
+                    lambda f: f.update_relative_pose(
+                        state["a"], None, [0.4, 0.1, 0.03], np.diag([1e-3, 1e-3, 1e-4])
+                    ),
+                    lambda f: f.update_pose([0.5, 0.0, 0.0], np.eye(3), anchor=state["anchor"]),
+                    lambda f: f.inflate_anchor(state["anchor"], 0.1 * np.eye(3)),
+                    lambda f: f.update_depth(depth(1000 * MS, 2.3)),  # late: a replay
+                ],
+                300: [lambda f: f.drop_clone(state["a"])],
+            }
+        )
+    finally:
+        NavigationFilter._snap = original  # type: ignore[method-assign]
+    assert len(taken) > 300
+    for snapshot, x, P in taken:
+        np.testing.assert_array_equal(snapshot.x, x)  # type: ignore[attr-defined]
+        np.testing.assert_array_equal(snapshot.P, P)  # type: ignore[attr-defined]
 
 
 # -- stochastic cloning --------------------------------------------------------------
