@@ -73,6 +73,7 @@ RETRACE_DOCK_M = 15.0  # a retrace that stops this near the tether hands over to
 EDGE_ANCHORS = 3  # tunnels whose landmarks' shared error the filter holds as a state
 ROOM_SPUR_M = 12.0  # a dead end at most this far along a new tunnel from a junction ...
 ROOM_WIDTH_M = 7.0  # ... in a space at least this wide across it is a room off a tunnel
+SAME_PLACE_M = 8.0  # a place found this near the one the map expects is that place
 SLIDE_FIX_SIGMA_M = 1.5  # a slide image places the vehicle to about a metre along
 # A slide-image fix that moves the estimate further than this along a known tunnel is
 # applied only once another landmark of the tunnel, matched within the time below,
@@ -746,7 +747,7 @@ class Agent:
                 reg = self._register_to(node, arrival)
                 if not isinstance(reg, NoRegistration) and reg.converged:
                     expected_kind = arrival.kind
-            far = gap > 8.0
+            far = gap > SAME_PLACE_M
             not_it = False
             found = None
             if far and expected_kind == arrival.kind:
@@ -897,7 +898,14 @@ class Agent:
         """A junction part-way along a known tunnel (missed when the tunnel was first
         followed): the tunnel becomes two, through the new junction, if the junction
         has an opening straight on; the way on is then a known tunnel again. Returns
-        the new junction, or None when it does not fit (then it is unexpected)."""
+        the new junction, or None when it does not fit (then it is unexpected).
+
+        Not within 8 m of the place expected (where :meth:`_arrive` takes it for that
+        place: a wide junction, a stope beside one, seen again from a few metres off).
+        The way on is the opening nearest straight on (the others are unexplored). A
+        junction the map already has (the tunnel was followed through it without
+        seeing it) is recognised as that place, with the loop closure's checks: the
+        tunnel then runs through the known place, not through a second copy of it."""
         assert trav.edge is not None
         assert trav.expect is not None
         edge = self.map.edges.get(trav.edge)
@@ -905,12 +913,13 @@ class Agent:
         if edge is None or far is None:
             return None
         pos = arrival.xyz[:2]
-        if float(np.linalg.norm(far.xyz[:2] - pos)) < 5.0:
+        if float(np.linalg.norm(far.xyz[:2] - pos)) <= SAME_PLACE_M:
             return None  # this is the place expected (or as near as makes no odds)
         on = wrap(arrival.arrived_heading_rad + math.pi)
         straight = [h for h in arrival.headings_rad if abs(wrap(h - on)) < math.radians(45)]
         if not straight:
             return None
+        ahead_heading = min(straight, key=lambda h: abs(wrap(h - on)))
         path = edge.path_xy if edge.a == trav.from_node else edge.path_xy[::-1]
         k = int(np.argmin(np.linalg.norm(path - pos, axis=1)))
         if k == 0 or k >= len(path) - 1:
@@ -920,7 +929,7 @@ class Agent:
         del self.map.edges[edge.id]
         nid = self._place_of(arrival)
         back = self.map.ensure_branch(nid, arrival.arrived_heading_rad)
-        ahead = self.map.ensure_branch(nid, straight[0])
+        ahead = self.map.ensure_branch(nid, ahead_heading)
         first = np.vstack([path[: k + 1], pos[None, :]])
         second = np.vstack([pos[None, :], path[k:]])
         self.map.connect(a, ba, nid, back, first, [])
@@ -937,7 +946,8 @@ class Agent:
         )
         if self.plan and self.plan[0][0] == b:
             self.plan = []  # replanned from the new junction
-        return nid
+        kept = self._recognise(nid, arrival)
+        return nid if kept is None else kept
 
     def _place_of(self, arrival: Arrival) -> int:
         """A new place on the map, as the survey found it."""

@@ -17,7 +17,7 @@ from autonomy.agent import Agent, Traversal
 from autonomy.mission import load_mission
 from autonomy.pilot import Arrival
 from hil.messages import ImuSample
-from navigation.topological_map import LoopClosure, TopologicalMap, place_graph
+from navigation.topological_map import LoopClosure, TopologicalMap, place_graph, wrap
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 EYE3 = np.eye(3)
@@ -201,6 +201,71 @@ def test_a_junction_missed_on_a_known_tunnel_splits_it() -> None:
     assert ends == sorted([tuple(sorted((t, at))), tuple(sorted((at, j)))])
     assert m.route_length(at, t) == pytest.approx(20.0, abs=1.0)
     assert len(m.nodes[at].unexplored()) == 2  # the two openings never followed
+
+
+def _tunnel_home(agent: Agent) -> tuple[int, int, int]:
+    """A tether at the origin and a junction 40 m east, one tunnel between them, and
+    the vehicle coming home along it from the junction."""
+    m = agent.map
+    t = m.add_place("tether", np.array([0.0, 0, -30]), np.diag([0.01, 0.01, 1e-4]), 0, [0.0])
+    j = m.add_place("junction", np.array([40.0, 0, -30]), np.diag([0.2, 0.2, 0.01]), 1, CROSS)
+    path = np.column_stack([np.linspace(0, 40, 81), np.zeros(81)])
+    e = m.connect(t, 0, j, 2, path)
+    agent.traversal = Traversal(j, 2, e, t)
+    return t, j, e
+
+
+def test_the_way_on_from_a_split_is_the_opening_nearest_straight_on() -> None:
+    agent = make_agent()
+    t, _j, _e = _tunnel_home(agent)
+    walls = cross_walls(20.0, 0.0)
+    pose = np.array([20.0, 0.0, math.pi])
+    skew = math.pi - math.radians(34)  # listed first, but 34 degrees off the way on
+    at = agent._arrive(arrival(walls, pose, [0.0, skew, math.pi, -math.pi / 2], 0.0))
+    home = next(edge for edge in agent.map.edges.values() if t in (edge.a, edge.b))
+    assert at in (home.a, home.b)
+    way_on = agent.map.nodes[at].branches[home.branch_at(at)]
+    assert abs(wrap(way_on.heading_rad - math.pi)) < 1e-9
+    left = sorted(
+        agent.map.nodes[at].branches[i].heading_rad for i in agent.map.nodes[at].unexplored()
+    )
+    assert left == pytest.approx([-math.pi / 2, skew])
+
+
+def test_a_junction_a_few_metres_from_the_one_expected_is_it_not_a_split() -> None:
+    agent = make_agent()
+    t, j, e = _tunnel_home(agent)
+    agent.traversal = Traversal(t, 0, e, j)  # out along the tunnel, to the junction
+    walls = cross_walls(40.0, 0.0)
+    pose = np.array([34.0, 0.0, 0.0])  # 6 m short of it, in its wide mouth
+    assert agent._arrive(arrival(walls, pose, CROSS, math.pi)) == j
+    assert e in agent.map.edges
+    assert len(list(agent.map.places())) == 2
+
+
+def test_a_split_at_a_junction_the_map_has_is_that_junction() -> None:
+    """The tunnel home was once followed straight through a known crossroads without
+    seeing it: found there now, the crossroads is recognised, not mapped twice."""
+    agent = make_agent()
+    t, j, _e = _tunnel_home(agent)
+    k, _ = surveyed_junction(agent)
+    m = agent.map
+    m.nodes[k].xyz[:2] = (20.0, 0.0)
+    walls = cross_walls(20.0, 0.0)
+    m.nodes[k].scan_points = body(walls, np.array([20.0, 0.0, 0.0]))
+    m.nodes[k].scan_pose = np.array([20.0, 0.0, 0.0])
+    places = len(list(m.places()))
+    pose = np.array([20.6, 0.3, math.pi])  # the estimate a little off
+    nav = agent.navigator.nav
+    x = nav._kf.x.copy()
+    x[:2, 0], x[3, 0] = pose[:2], pose[2]  # x, y, yaw: the vehicle is there
+    nav._kf.x = x
+    at = agent._arrive(arrival(walls, pose, CROSS, 0.0))
+    assert at == k
+    assert len(list(m.places())) == places
+    ends = sorted(tuple(sorted((edge.a, edge.b))) for edge in m.edges.values())
+    assert ends == sorted([tuple(sorted((t, k))), tuple(sorted((k, j)))])
+    assert agent.counts["loop_closures"] == 1
 
 
 def test_slide_image_evidence_lets_a_place_seen_with_an_opening_less_close() -> None:
