@@ -56,9 +56,13 @@ TARGETS = {
 RUN_M = 500.0
 
 
-def _median_us(fn: Any, n: int) -> float:
+def _median_us(fn: Any, n: int, before: Any = None) -> float:
+    """Median wall time of ``fn`` over ``n`` calls; ``before`` (untimed) runs ahead of
+    each, as the IMU steps between a filter's updates do."""
     times = []
     for _ in range(n):
+        if before is not None:
+            before()
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
@@ -66,6 +70,8 @@ def _median_us(fn: Any, n: int) -> float:
 
 
 def ekf_step_costs(n: int = 2000) -> dict[str, float]:
+    """Each update timed as a dive makes it: after an IMU step (a new state and a new
+    event in the log), not over and over at one stamp."""
     nav = NavigationFilter(FilterConfig(), x0=np.zeros(9))
     stamp = [0]
 
@@ -77,14 +83,14 @@ def ekf_step_costs(n: int = 2000) -> dict[str, float]:
         nav.update_depth(DepthSample(stamp[0], 101_325.0, 0.0))
 
     predict = _median_us(imu, n)
-    upd = _median_us(depth, n)
+    upd = _median_us(depth, n, before=imu)
     a = nav.clone_pose()
     for _ in range(50):
         imu()
     b = nav.clone_pose()
     z = np.array([0.0, 0.0, 0.0])
     R = np.diag([0.01, 0.01, 1e-4])
-    rel = _median_us(lambda: nav.update_relative_pose(a, b, z, R), max(50, n // 10))
+    rel = _median_us(lambda: nav.update_relative_pose(a, b, z, R), n, before=imu)
     # the Kalman update proper of that relative pose (gate, gain, state and covariance),
     # without the validation, the late-measurement log and its snapshots
     cols = [9, 10, 11, 12, 13, 14]  # the two clones' (x, y, yaw)
@@ -93,7 +99,7 @@ def ekf_step_costs(n: int = 2000) -> dict[str, float]:
     H = np.array(J)
     gate = nav._gate_rel
     proper = _median_us(
-        lambda: nav._kalman_update((0.0, 0.0, 0.0), H, R, gate, cols), max(50, n // 10)
+        lambda: nav._kalman_update((0.0, 0.0, 0.0), H, R, gate, cols), n, before=imu
     )
     return {
         "ekf_predict_us": predict,

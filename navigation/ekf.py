@@ -369,20 +369,25 @@ def _covariance3(R: FloatArray, *, symmetric: bool) -> FloatArray | None:
     a Cholesky factorisation, in plain floats.
     """
     (a, b, c), (d, e, f), (g, h, i) = R.tolist()
-    values = (a, b, c, d, e, f, g, h, i)
-    if not math.isfinite(math.fsum(map(abs, values))):
-        return None
-    if symmetric and max(abs(b - d), abs(c - g), abs(f - h)) > 1e-9 * max(map(abs, values)):
-        return None
     exact = b == d and c == g and f == h
     if not exact:
+        if not math.isfinite(a + b + c + d + e + f + g + h + i):
+            return None
+        if symmetric and max(abs(b - d), abs(c - g), abs(f - h)) > 1e-9 * max(
+            abs(a), abs(b), abs(c), abs(d), abs(e), abs(f), abs(g), abs(h), abs(i)
+        ):
+            return None
         b = d = 0.5 * (b + d)
         c = g = 0.5 * (c + g)
         f = h = 0.5 * (f + h)
-    S = [[a, b, c], [d, e, f], [g, h, i]]
-    if _whitening3(S) is None:
+    # positive definite (Sylvester: the leading minors; NaN and infinity fail)
+    minor2 = a * e - b * b
+    det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+    if not (0.0 < a < math.inf and 0.0 < minor2 < math.inf and 0.0 < det < math.inf):
         return None
-    return R.copy() if exact else np.array(S)
+    if not math.isfinite(i):
+        return None
+    return R.copy() if exact else np.array([[a, b, c], [d, e, f], [g, h, i]])
 
 
 def _whitening3(S: list[list[float]]) -> tuple[float, float, float, float, float, float] | None:
@@ -487,7 +492,9 @@ class NavigationFilter:
         self._kf = _container(x.reshape(N_STATE, 1), P0)
 
         self._t: int | None = None
-        self._clones: list[tuple[int, int]] = []  # pose clones and anchors, in state order
+        # pose clones and anchors, in state order, and the state columns of each
+        self._clones: tuple[tuple[int, int], ...] = ()
+        self._columns: dict[int, list[int]] = {}
         self._anchor_ids: set[int] = set()  # ids are never reused: once an anchor, always
         self._tilt: tuple[float, float] = (0.0, 0.0)
         self._last_gyro: tuple[float, float, float] | None = None
@@ -991,7 +998,7 @@ class NavigationFilter:
         assert self._t is not None
         x: FloatArray = self._kf.x
         P: FloatArray = self._kf.P
-        return _Snapshot(self._t, x, P, tuple(self._clones), self._tilt, self._command)
+        return _Snapshot(self._t, x, P, self._clones, self._tilt, self._command)
 
     def _restore(self, snapshot: _Snapshot) -> None:
         n = snapshot.x.shape[0]
@@ -1001,7 +1008,7 @@ class NavigationFilter:
             self._kf.x = snapshot.x
             self._kf.P = snapshot.P
         self._t = snapshot.t_ns
-        self._clones = list(snapshot.clones)
+        self._set_clones(snapshot.clones)
         self._tilt = snapshot.tilt
         self._command = snapshot.command
 
@@ -1202,11 +1209,16 @@ class NavigationFilter:
     def _pose_columns(self, clone_id: int | None) -> list[int] | None:
         if clone_id is None:
             return _POSE
-        for j, (c, _) in enumerate(self._clones):
-            if c == clone_id:
-                base = N_STATE + 3 * j
-                return [base, base + 1, base + 2]
-        return None
+        return self._columns.get(clone_id)
+
+    def _set_clones(self, clones: tuple[tuple[int, int], ...]) -> None:
+        if clones is self._clones:
+            return
+        self._clones = clones
+        self._columns = {
+            c: [N_STATE + 3 * j, N_STATE + 3 * j + 1, N_STATE + 3 * j + 2]
+            for j, (c, _) in enumerate(clones)
+        }
 
     def _augment(self, clone_id: int, stamp: int) -> None:
         x: FloatArray = self._kf.x
@@ -1219,7 +1231,7 @@ class NavigationFilter:
         P_new[n:, :n] = P[_POSE, :]
         P_new[n:, n:] = P[np.ix_(_POSE, _POSE)]
         self._kf = _container(x_new, P_new)
-        self._clones.append((clone_id, stamp))
+        self._set_clones((*self._clones, (clone_id, stamp)))
 
     def _augment_anchor(self, clone_id: int, stamp: int, covariance: FloatArray) -> None:
         x: FloatArray = self._kf.x
@@ -1230,7 +1242,7 @@ class NavigationFilter:
         P_new[:n, :n] = P
         P_new[n:, n:] = covariance
         self._kf = _container(x_new, P_new)
-        self._clones.append((clone_id, stamp))
+        self._set_clones((*self._clones, (clone_id, stamp)))
 
     def _inflate(self, clone_id: int, Q: FloatArray) -> None:
         idx = self._pose_columns(clone_id)
@@ -1248,7 +1260,7 @@ class NavigationFilter:
         P: FloatArray = self._kf.P
         keep = [i for i in range(x.shape[0]) if i not in idx]
         self._kf = _container(x[keep].copy(), P[np.ix_(keep, keep)].copy())
-        self._clones = [c for c in self._clones if c[0] != clone_id]
+        self._set_clones(tuple(c for c in self._clones if c[0] != clone_id))
 
     def _identity(self, n: int) -> FloatArray:
         eye = self._eye.get(n)
