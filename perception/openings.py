@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from hil.messages import HorizontalSonarBeam
 
@@ -110,14 +111,29 @@ class LocalSonarMap:
         """
         pts = self.points_world()
         if isolated_m is not None and len(pts) > 1:
-            d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(axis=-1)
-            np.fill_diagonal(d2, np.inf)
-            pts = pts[d2.min(axis=1) <= isolated_m**2]
+            pts = pts[_nearest_other_d2(pts) <= isolated_m**2]
         if not len(pts):
             return pts
         c, s = math.cos(pose[2]), math.sin(pose[2])
         d = pts - np.array([pose[0], pose[1]])
         return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+
+
+def _nearest_other_d2(pts: FloatArray) -> FloatArray:
+    """Squared distance from each point to its nearest other point (a k-d tree: the
+    window holds hundreds of returns, and all the pairs cost a millisecond a tick; a few
+    dozen are cheaper as pairs)."""
+    if len(pts) < 64:
+        d2_all = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(axis=-1)
+        np.fill_diagonal(d2_all, np.inf)
+        nearest: FloatArray = d2_all.min(axis=1)
+        return nearest
+    _, idx = cKDTree(pts).query(pts, k=2)
+    first, second = idx[:, 0], idx[:, 1]
+    # the first is the point itself, unless another lies on it (then either will do)
+    other = np.where(first == np.arange(len(pts)), second, first)
+    d2: FloatArray = ((pts - pts[other]) ** 2).sum(axis=1)
+    return d2
 
 
 def free_ranges(

@@ -10,6 +10,7 @@ import pytest
 from hil.messages import HorizontalSonarBeam
 from perception.openings import (
     LocalSonarMap,
+    _nearest_other_d2,
     find_openings,
     free_ranges,
     occlusion_gaps,
@@ -181,3 +182,17 @@ def test_a_plain_tunnel_opening_is_one_direction() -> None:
     ops = find_openings(h, free, 6.0)
     dirs = opening_directions(h, free, ops)
     assert len(dirs) == len(ops) == 2
+
+
+def test_the_nearest_other_return_is_the_same_by_tree_as_over_all_pairs() -> None:
+    rng = np.random.default_rng(4)
+    for n in (2, 5, 63, 64, 300):
+        for trial in range(6):
+            pts = rng.uniform(-10.0, 10.0, (n, 2))
+            if trial % 2:
+                pts = np.round(pts * 2.0) / 2.0  # on a grid: ties everywhere
+            if n > 3:
+                pts[1] = pts[3]  # two returns on one spot
+            d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(axis=-1)
+            np.fill_diagonal(d2, np.inf)
+            np.testing.assert_array_equal(_nearest_other_d2(pts), d2.min(axis=1))

@@ -8,6 +8,7 @@ simulator's substeps are linearly interpolated.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,26 +62,53 @@ class Span:
             cat(previous.path_m, chunk.path_m),
         )
 
-    def at(self, t_ns: NDArray[np.int64]) -> dict[str, FloatArray]:
-        """Every quantity interpolated at the given stamps (within the span)."""
-        t = t_ns.astype(np.float64)
-        s = self.stamps_ns.astype(np.float64)
+    def at(self, t_ns: NDArray[np.int64]) -> Mapping[str, FloatArray]:
+        """Every quantity interpolated at the given stamps (within the span), each when
+        it is first asked for (a sensor needs two or three of the eight)."""
+        return _Interpolated(self, t_ns.astype(np.float64))
 
-        def lerp(v: FloatArray) -> FloatArray:
-            if v.ndim == 1:
-                return np.interp(t, s, v)
-            return np.stack([np.interp(t, s, v[:, i]) for i in range(v.shape[1])], axis=1)
 
-        return {
-            "position_world": lerp(self.position_world),
-            "yaw": lerp(self.yaw),
-            "roll": lerp(self.roll),
-            "pitch": lerp(self.pitch),
-            "velocity_world": lerp(self.velocity_world),
-            "accel_world": lerp(self.accel_world),
-            "rates_body": lerp(self.rates_body),
-            "path_m": lerp(self.path_m),
-        }
+class _Interpolated(Mapping[str, FloatArray]):
+    """The quantities of a :class:`Span` at some stamps, interpolated on first use."""
+
+    def __init__(self, span: Span, t: FloatArray) -> None:
+        self._span = span
+        self._t = t
+        self._s = span.stamps_ns.astype(np.float64)
+        self._done: dict[str, FloatArray] = {}
+
+    def __getitem__(self, key: str) -> FloatArray:
+        done = self._done.get(key)
+        if done is not None:
+            return done
+        if key not in _SPAN_FIELDS:
+            raise KeyError(key)
+        v: FloatArray = getattr(self._span, key)
+        t, s = self._t, self._s
+        if v.ndim == 1:
+            out: FloatArray = np.interp(t, s, v)
+        else:
+            out = np.stack([np.interp(t, s, v[:, i]) for i in range(v.shape[1])], axis=1)
+        self._done[key] = out
+        return out
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(_SPAN_FIELDS)
+
+    def __len__(self) -> int:
+        return len(_SPAN_FIELDS)
+
+
+_SPAN_FIELDS = (
+    "position_world",
+    "yaw",
+    "roll",
+    "pitch",
+    "velocity_world",
+    "accel_world",
+    "rates_body",
+    "path_m",
+)
 
 
 def rotations(roll: FloatArray, pitch: FloatArray, yaw: FloatArray) -> FloatArray:
