@@ -184,6 +184,7 @@ class Agent:
         self.navigator = Navigator(initial_pose, record=False)
         self.sonar = LocalSonarMap(window_s=simulator.sensors.horizontal_sonar.turn_period_s * 1.08)
         self.max_range_m = simulator.sensors.horizontal_sonar.max_range_m
+        self._sensed: tuple[tuple[Any, ...], Sense] | None = None
         self.map = TopologicalMap()
         self.loop = LoopClosureConfig()
         self.slide_config = SlideImageConfig(spacing_m=2.0)
@@ -581,10 +582,12 @@ class Agent:
     # -- the control tick ----------------------------------------------------------
 
     def sense(self) -> Sense:
+        """What the pilot and the controller see this tick. Asked for twice a tick (the
+        pilot, then the controller), it is worked out again only if the estimate, the
+        sonar's returns or the clearance changed in between."""
         nav = self.navigator.nav
         x = nav.x.reshape(-1)
         pose = (float(x[X]), float(x[Y]), float(x[YAW]))
-        pts = self.sonar.points_body(pose)
         clearance = self.control.config.clearance_m
         if self.pilot.squeeze_requested and self.pilot.guided:
             clearance *= SQUEEZE_FACTOR  # something in the way on a known tunnel
@@ -593,9 +596,15 @@ class Agent:
                 clearance *= SQUEEZE_FACTOR  # through a narrow spot on a known tunnel
             else:
                 self._squeeze_from = None
+        key = (self.stamp_ns, nav.version, self.sonar.beams, len(self.sonar), clearance)
+        if self._sensed is not None and self._sensed[0] == key:
+            return self._sensed[1]
+        pts = self.sonar.points_body(pose)
         pic = picture(pts, pose[2], self.control.config, self.max_range_m, clearance)
         cov = nav.P[np.ix_([X, Y, YAW], [X, Y, YAW])].copy()
-        return Sense(self.stamp_ns, x.copy(), cov, pic, pts)
+        sense = Sense(self.stamp_ns, x.copy(), cov, pic, pts)
+        self._sensed = (key, sense)
+        return sense
 
     def command(self, goal: Goal | None = None) -> ThrusterCommand:
         """The thruster command for this tick (the behaviours set :attr:`goal`)."""

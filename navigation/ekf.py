@@ -547,6 +547,12 @@ class NavigationFilter:
         return tuple(c for c, _ in self._clones if c in self._anchor_ids)
 
     @property
+    def version(self) -> int:
+        """Changes whenever the filter takes an input (the estimate may then differ);
+        the same version, the same estimate."""
+        return self._seq
+
+    @property
     def pending(self) -> int:
         """Measurements waiting for the IMU to reach their stamp."""
         return len(self._pending)

@@ -355,3 +355,16 @@ def test_a_match_must_agree_with_the_distance_driven_along_the_tunnel() -> None:
         match(good, from_node)
         assert agent.counts["landmark_matches_off_track"] == before + 1
         assert agent.counts["landmark_fixes_unconfirmed"] + agent.counts["relocalisations"] > 0
+
+
+def test_what_the_vehicle_senses_is_worked_out_again_only_when_something_changed() -> None:
+    agent = agent_at_start()
+    first = agent.sense()
+    assert agent.sense() is first  # the pilot and then the controller, in one tick
+    version = agent.navigator.nav.version
+    stamp = agent.stamp_ns + 10_000_000
+    agent.handle(ImuSample(stamp, np.array([0.0, 0.0, 9.81]), np.zeros(3)))
+    assert agent.navigator.nav.version > version
+    second = agent.sense()
+    assert second is not first
+    assert second.stamp_ns == stamp
