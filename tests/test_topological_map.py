@@ -394,18 +394,15 @@ def test_a_loop_back_with_the_estimate_metres_off_closes_through_the_guess_grid(
     """Back at a junction with the estimate 3 m off along the tunnel (and 1.5 m of
     sigma, so the odometry gate lets it in): from the estimate the turn does not
     register; from the grid of guesses it does, with the true correction."""
-    from navigation.models import X, Y
 
     agent = make_agent()
     j, walls = surveyed_junction(agent)
-    P = agent.navigator.nav._kf.P
-    P[X, X], P[Y, Y] = 1.5**2, 1.5**2
+    _estimate_at(agent, 3.0, 0.0, 1.5, 1.5)
     true_pose = np.array([0.3, -0.2, math.radians(180)])
     a = arrival(walls, true_pose, CROSS, 0.0)
     a.scan_pose = true_pose + np.array([3.0, 0.0, 0.0])  # where the estimate has it
     a.xyz = np.array([a.scan_pose[0], a.scan_pose[1], -30.0])
-    x = agent.navigator.nav._kf.x
-    x[X, 0], x[Y, 0] = a.scan_pose[0], a.scan_pose[1]
+    _estimate_at(agent, a.scan_pose[0], a.scan_pose[1], 1.5, 1.5)
     first = agent._register_to(j, a)
     assert not first.converged or first.rms_m > 0.25 or first.inlier_fraction < 0.6
     agent.traversal = Traversal(j, 1, None, None)
@@ -414,3 +411,15 @@ def test_a_loop_back_with_the_estimate_metres_off_closes_through_the_guess_grid(
     closure = agent.map.loop_closures[0]
     assert closure.correction_xy_yaw[0] == pytest.approx(-3.0, abs=0.2)
     assert abs(closure.correction_xy_yaw[1]) < 0.2
+
+
+def _estimate_at(agent: Agent, x_m: float, y_m: float, sigma_x: float, sigma_y: float) -> None:
+    """Put the filter's estimate at (x, y) with those sigmas (new arrays: the filter
+    never writes into the ones it holds)."""
+    from navigation.models import X, Y
+
+    nav = agent.navigator.nav
+    x, P = nav._kf.x.copy(), nav._kf.P.copy()
+    x[X, 0], x[Y, 0] = x_m, y_m
+    P[X, X], P[Y, Y] = sigma_x**2, sigma_y**2
+    nav._kf.x, nav._kf.P = x, P
