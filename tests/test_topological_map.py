@@ -183,26 +183,6 @@ def test_a_junction_with_other_openings_does_not_close() -> None:
     assert agent.counts["loop_closures"] == 0
 
 
-def test_a_junction_missed_on_a_known_tunnel_splits_it() -> None:
-    agent = make_agent()
-    m = agent.map
-    t = m.add_place("tether", np.array([0.0, 0, -30]), np.diag([0.01, 0.01, 1e-4]), 0, [0.0])
-    j = m.add_place("junction", np.array([40.0, 0, -30]), np.diag([0.2, 0.2, 0.01]), 1, CROSS)
-    path = np.column_stack([np.linspace(0, 40, 81), np.zeros(81)])
-    e = m.connect(t, 0, j, 2, path)
-    # coming home from the junction along the tunnel, a junction appears half way
-    agent.traversal = Traversal(j, 2, e, t)
-    walls = cross_walls(20.0, 0.0)
-    pose = np.array([20.0, 0.0, math.pi])
-    at = agent._arrive(arrival(walls, pose, CROSS, 0.0))
-    assert at not in (t, j)
-    assert e not in m.edges
-    ends = sorted(tuple(sorted((edge.a, edge.b))) for edge in m.edges.values())
-    assert ends == sorted([tuple(sorted((t, at))), tuple(sorted((at, j)))])
-    assert m.route_length(at, t) == pytest.approx(20.0, abs=1.0)
-    assert len(m.nodes[at].unexplored()) == 2  # the two openings never followed
-
-
 def _tunnel_home(agent: Agent) -> tuple[int, int, int]:
     """A tether at the origin and a junction 40 m east, one tunnel between them, and
     the vehicle coming home along it from the junction."""
@@ -213,6 +193,21 @@ def _tunnel_home(agent: Agent) -> tuple[int, int, int]:
     e = m.connect(t, 0, j, 2, path)
     agent.traversal = Traversal(j, 2, e, t)
     return t, j, e
+
+
+def test_a_junction_missed_on_a_known_tunnel_splits_it() -> None:
+    agent = make_agent()
+    m = agent.map
+    t, j, e = _tunnel_home(agent)  # coming home: a junction appears half way
+    walls = cross_walls(20.0, 0.0)
+    pose = np.array([20.0, 0.0, math.pi])
+    at = agent._arrive(arrival(walls, pose, CROSS, 0.0))
+    assert at not in (t, j)
+    assert e not in m.edges
+    ends = sorted(tuple(sorted((edge.a, edge.b))) for edge in m.edges.values())
+    assert ends == sorted([tuple(sorted((t, at))), tuple(sorted((at, j)))])
+    assert m.route_length(at, t) == pytest.approx(20.0, abs=1.0)
+    assert len(m.nodes[at].unexplored()) == 2  # the two openings never followed
 
 
 def test_the_way_on_from_a_split_is_the_opening_nearest_straight_on() -> None:
