@@ -1129,10 +1129,10 @@ class NavigationFilter:
                 return Outcome.REJECTED_INVALID
             x_new: FloatArray = kf.x + G * u0
         else:
-            PHt = P_old.take(cols, axis=1).dot(H.T)  # (take: a third of fancy indexing's cost)
-            S = (H.dot(PHt.take(cols, axis=0)) + R).tolist()
             if m != 3:
                 raise NavigationError(f"no update for {m} rows")
+            PHt = P_old.take(cols, axis=1).dot(H.T)  # (take: a third of fancy indexing's cost)
+            S = (H.dot(PHt.take(cols, axis=0)) + R).tolist()
             W = _whitening3(S)  # S = L L', W = L^-1 (lower triangle, row by row)
             if W is None:
                 self._numerical_faults += 1
