@@ -70,6 +70,8 @@ DOCK_SHIFTS = tuple(
     for across in (0.0, -1.5, 1.5, -3.0, 3.0)
 )
 RETRACE_DOCK_M = 15.0  # a retrace that stops this near the tether hands over to docking
+RETRACE_RESTARTS = 4  # times a stopped retrace starts again from where it stopped
+TRACK_LINK_M = 3.0  # track points this close are one place passed twice
 EDGE_ANCHORS = 3  # tunnels whose landmarks' shared error the filter holds as a state
 ROOM_SPUR_M = 12.0  # a dead end at most this far along a new tunnel from a junction ...
 ROOM_WIDTH_M = 7.0  # ... in a space at least this wide across it is a room off a tunnel
@@ -249,6 +251,7 @@ class Agent:
         self._crumbs: list[FloatArray] = []  # the estimated track, a point a metre
         self._squeeze_from: FloatArray | None = None  # pushing through a narrow spot
         self._retracing = False  # going home along its own track (the pilot has the path)
+        self._retrace_restarts = 0  # fresh starts of the retrace after the pilot stopped
         self._landmark_by_descriptor: dict[int, int] = {}
         self._track_home: tuple[int, float | None] | None = None  # (stamp, length) cached
 
@@ -744,11 +747,21 @@ class Agent:
             if n is None:
                 return self._new_place(arrival, trav)
             expected_kind = "dead_end" if n.kind in ("dead_end", "tether") else "junction"
-            if arrival.kind == "junction" and trav.edge is not None:
+            gap = float(np.linalg.norm(arrival.xyz[:2] - n.xyz[:2]))
+            far = gap > SAME_PLACE_M
+            found = None
+            if far and expected_kind == arrival.kind:
+                # alike, far from where the map has it: it is the place if its survey
+                # registers onto the stored one from somewhere the estimate may be
+                # (after a long way the estimate is metres off along the tunnel). This
+                # comes before a split: the place expected, reached with the estimate
+                # 12 m short of it, was split off its own tunnel as a second copy of
+                # itself (seed 104).
+                found = self._find_place(node, arrival)
+            if arrival.kind == "junction" and trav.edge is not None and found is None:
                 split = self._split_edge(trav, arrival)
                 if split is not None:
                     return split
-            gap = float(np.linalg.norm(arrival.xyz[:2] - n.xyz[:2]))
             if expected_kind != arrival.kind and gap < 5.0:
                 # a few metres short of the place expected, where the survey saw it
                 # differently (the middle of a wide junction is not where it stopped):
@@ -756,15 +769,16 @@ class Agent:
                 reg = self._register_to(node, arrival)
                 if not isinstance(reg, NoRegistration) and reg.converged:
                     expected_kind = arrival.kind
-            far = gap > SAME_PLACE_M
-            not_it = False
-            found = None
-            if far and expected_kind == arrival.kind:
-                # alike, far from where the map has it: it is the place if its survey
-                # registers onto the stored one from somewhere the estimate may be
-                # (after a long way the estimate is metres off along the tunnel)
+            elif expected_kind != arrival.kind and gap <= SAME_PLACE_M:
+                # Further short of it, the survey sees less of the place: it is the
+                # place only if it registers as well as a place found far from where
+                # the map has it must. A junction taken for a dead end from 5 m short
+                # was pushed on past, into a heading off it, and the tunnel home was
+                # given up as blocked (seed 117).
                 found = self._find_place(node, arrival)
-                not_it = found is None
+                if found is not None:
+                    expected_kind = arrival.kind
+            not_it = far and expected_kind == arrival.kind and found is None
             if expected_kind != arrival.kind or not_it:
                 # not the place the map says is at the end of this tunnel: put it on
                 # the map as found (joined to where the tunnel began), do not trust it
@@ -1099,7 +1113,14 @@ class Agent:
                 # The gate lets the estimate be metres off, beyond the registration's
                 # reach from it: try the grid of guesses around it, and take what it
                 # finds only well observed and with its correction inside the gate.
-                wider = self._register_to(n.id, arrival, DOCK_SHIFTS)
+                shifts = DOCK_SHIFTS
+                if n.kind == "tether":
+                    # The tether, the one place that ends the mission, is searched for
+                    # over the whole uncertainty as docking does: a dead end found on
+                    # a tunnel taken for new, 17 m from where the estimate had the
+                    # tether, was put on the map as another place (seed 114).
+                    shifts = DOCK_SHIFTS + self._covariance_shifts(n.covariance_xy_yaw[:2, :2])
+                wider = self._register_to(n.id, arrival, shifts)
                 if (
                     closes(wider)
                     and not wider.degenerate
@@ -1391,8 +1412,10 @@ class Agent:
 
     def _track_path(self) -> tuple[FloatArray, float] | None:
         """The shortest way home through where the vehicle has been: its estimated
-        track as a graph (consecutive points, and points within 1.5 m of each other:
-        the same place passed twice), searched from here to the first point. The path
+        track as a graph (consecutive points, and points within :data:`TRACK_LINK_M` of
+        each other: the same place passed twice; the estimate may have moved a few
+        metres between the passes, and a tunnel is 3.5 m wide or more), searched from
+        here to the first point. The path
         (from here) and its length, or None without a track."""
         crumbs = np.asarray(self._crumbs, dtype=np.float64).reshape(-1, 2)
         pos, _ = self._pose_now()
@@ -1403,7 +1426,7 @@ class Agent:
         cols: list[int] = list(range(1, n))
         w: list[float] = np.linalg.norm(np.diff(crumbs, axis=0), axis=1).tolist()
         tree = cKDTree(crumbs)
-        for i, j in sorted(tree.query_pairs(1.5)):
+        for i, j in sorted(tree.query_pairs(TRACK_LINK_M)):
             rows.append(i)
             cols.append(j)
             w.append(float(np.linalg.norm(crumbs[i] - crumbs[j])) + 1e-3)
@@ -1446,6 +1469,17 @@ class Agent:
                 # near enough for docking to find the tether with the sonar
                 self.at_node = self.map.tether()
                 return "success"
+            if self._retrace_restarts < RETRACE_RESTARTS:
+                # The pilot stops where the track turns back on itself (a dead end it
+                # drove to and back, seed 117) or where it stalled: the way on from
+                # here is the track's again, searched anew from where the vehicle is.
+                self._retrace_restarts += 1
+                self.log(
+                    self.stamp_ns,
+                    "retrace_restart",
+                    f"stopped {near:.0f} m from the tether: retracing on from here",
+                )
+                return self._begin_retrace()
             self.log(self.stamp_ns, "retrace_failed", f"stopped {near:.0f} m from the tether")
             return "failure"
         return "running"

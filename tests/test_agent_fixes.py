@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from autonomy.agent import Agent
+from autonomy.agent import RETRACE_RESTARTS, Agent
 from autonomy.mission import load_mission
 from hil.messages import ImuSample
 
@@ -368,3 +368,101 @@ def test_what_the_vehicle_senses_is_worked_out_again_only_when_something_changed
     second = agent.sense()
     assert second is not first
     assert second.stamp_ns == stamp
+
+
+def _put_estimate(agent: Agent, x_m: float, y_m: float) -> None:
+    """The filter's estimate at (x, y) (a new state array: the filter never writes
+    into the one it holds)."""
+    x = agent.navigator.nav._kf.x.copy()
+    x[0, 0], x[1, 0] = x_m, y_m
+    agent.navigator.nav._kf.x = x
+
+
+def _out_and_back_track() -> list[np.ndarray]:
+    """East 60 m to a dead end, back west 30 m with the estimate 2.5 m further north
+    than on the way out (relocalised between the passes), then 30 m north."""
+    out = [np.array([float(x), 0.0]) for x in range(61)]
+    back = [np.array([float(x), 2.5]) for x in range(60, 29, -1)]
+    north = [np.array([30.0, 2.5 + float(y)]) for y in range(1, 31)]
+    return out + back + north
+
+
+def test_the_way_home_along_the_track_joins_passes_a_few_metres_apart() -> None:
+    """Seed 117: the passes out and back along a drift were more than 1.5 m apart in
+    the estimate, so the way home along the track went back out to the dead end and
+    round: 745 m where about 430 m would do."""
+    agent = agent_at_start()
+    agent._crumbs = _out_and_back_track()
+    _put_estimate(agent, 30.0, 32.5)
+    found = agent._track_path()
+    assert found is not None
+    guide, length = found
+    assert length == pytest.approx(62.5, abs=1.5)  # north 30, across 2.5, west 30
+    assert float(np.max(guide[:, 0])) <= 31.0  # never back out toward the dead end
+
+
+def test_a_retrace_that_stops_short_of_the_tether_starts_again_from_there() -> None:
+    agent = agent_at_start()
+    agent._crumbs = _out_and_back_track()
+    _put_estimate(agent, 30.0, 32.5)
+    tether = np.array([0.0, 0.0])
+    assert RETRACE_RESTARTS >= 2
+    assert agent._begin_retrace() == "running"
+    outcomes = []
+    for _ in range(RETRACE_RESTARTS + 1):
+        agent.pilot.hold()  # the pilot stopped (a place, a stall)
+        outcomes.append(agent._retrace_step(tether))
+    assert outcomes == ["running"] * RETRACE_RESTARTS + ["failure"]
+    kinds = [e.kind for e in agent.events]
+    assert kinds.count("retrace_restart") == RETRACE_RESTARTS
+    assert kinds[-1] == "retrace_failed"
+
+
+def test_the_tether_found_at_the_end_of_a_tunnel_taken_for_new_is_the_tether() -> None:
+    """Seed 114: the vehicle came to the tether along a tunnel it had taken for a new
+    one, with the estimate 17 m off; the tether's dead end went on the map as another
+    place. Searched for over the estimate's uncertainty (as docking searches), the
+    survey registers onto the tether's and the loop closes on the tether, with the
+    true correction."""
+    from autonomy.agent import Traversal
+    from autonomy.pilot import Arrival
+    from navigation.models import X, Y
+
+    agent = agent_at_start()
+    walls = _dead_end_walls()
+    tether = agent.map.add_place(
+        "tether",
+        np.array([0.0, 0.0, -5.0]),
+        np.diag([0.01, 0.01, 1e-4]),
+        0,
+        [np.pi],
+        scan_points=walls.copy(),
+        scan_pose=np.array([0.0, 0.0, 0.0]),
+    )
+    start = agent.map.add_place(
+        "junction", np.array([-60.0, 7.0, -5.0]), np.diag([0.5, 0.5, 1e-3]), 0, [0.0, np.pi]
+    )
+    truth = np.array([-2.0, 0.0])
+    estimate = np.array([-2.0, 7.0, 0.0])  # 7 m across the tunnel
+    nav = agent.navigator.nav
+    P = nav._kf.P.copy()
+    P[X, X], P[Y, Y] = 0.6**2, 2.34**2
+    nav._kf.P = P
+    _put_estimate(agent, float(estimate[0]), float(estimate[1]))
+    seen = Arrival(
+        kind="dead_end",
+        stamp_ns=20_000_000,
+        xyz=np.array([estimate[0], estimate[1], -5.0]),
+        covariance_xy_yaw=np.diag([0.36, 2.34**2, 1e-4]),
+        headings_rad=[np.pi],
+        arrived_heading_rad=np.pi,
+        scan_points=walls - truth,
+        scan_pose=estimate,
+        path_xy=np.array([[-60.0, 7.0], [-2.0, 7.0]]),
+    )
+    agent.traversal = Traversal(start, 0, None, None)
+    at = agent._new_place(seen, agent.traversal)
+    assert at == tether
+    closure = agent.map.loop_closures[-1]
+    assert closure.kept == tether
+    assert closure.correction_xy_yaw[1] == pytest.approx(-7.0, abs=0.2)

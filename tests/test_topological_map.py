@@ -7,6 +7,7 @@ junction that looks the same but where the odometry says it cannot be.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -238,6 +239,51 @@ def test_a_junction_a_few_metres_from_the_one_expected_is_it_not_a_split() -> No
     assert len(list(agent.map.places())) == 2
 
 
+def _dead_end_short_of_the_junction(
+    agent: Agent, walls: np.ndarray, short_m: float
+) -> tuple[int, int, int, Arrival]:
+    """Out along the tunnel home's tunnel to its junction (its survey stored), and a
+    survey that stopped ``short_m`` short of it and read a dead end."""
+    t, j, e = _tunnel_home(agent)
+    agent.traversal = Traversal(t, 0, e, j)
+    m = agent.map
+    m.nodes[j].scan_points = body(cross_walls(40.0, 0.0), np.array([40.0, 0.0, 0.0]))
+    m.nodes[j].scan_pose = np.array([40.0, 0.0, 0.0])
+    pose = np.array([40.0 - short_m, 0.0, 0.0])
+    seen = dataclasses.replace(
+        arrival(walls, pose, [math.pi], math.pi), kind="dead_end", headings_rad=[math.pi]
+    )
+    return t, j, e, seen
+
+
+def test_a_dead_end_read_short_of_the_junction_expected_is_it_if_it_registers() -> None:
+    """Seed 117: 5 m short of the junction expected the survey read a dead end; pushed
+    on past, the vehicle went into a heading off the junction and gave the tunnel home
+    up as blocked. 7 m short, beyond the loose check of a place seen from a few metres
+    off, the survey still registers onto the junction's own: it is the junction."""
+    agent = make_agent()
+    _t, j, e, seen = _dead_end_short_of_the_junction(agent, cross_walls(40.0, 0.0), 7.0)
+    assert agent._arrive(seen) == j
+    assert agent.counts["unexpected_places"] == 0
+    assert agent.map.edges[e].failures == 0
+
+
+def test_a_dead_end_short_of_the_junction_expected_that_does_not_register_is_pushed_on() -> None:
+    agent = make_agent()
+    # a tunnel's blind end (rubble, a collapse) 7 m short of the junction
+    end = np.vstack(
+        [
+            np.column_stack([np.linspace(20, 35, 40), np.full(40, 2.0)]),
+            np.column_stack([np.linspace(20, 35, 40), np.full(40, -2.0)]),
+            np.column_stack([np.full(20, 35.0), np.linspace(-2, 2, 20)]),
+        ]
+    )
+    _t, _j, e, seen = _dead_end_short_of_the_junction(agent, end, 7.0)
+    assert agent._arrive(seen) == -1  # pushing on along the tunnel, still expecting j
+    assert agent.counts["unexpected_places"] == 1
+    assert agent.map.edges[e].failures == 1
+
+
 def test_a_split_at_a_junction_the_map_has_is_that_junction() -> None:
     """The tunnel home was once followed straight through a known crossroads without
     seeing it: found there now, the crossroads is recognised, not mapped twice."""
@@ -418,3 +464,26 @@ def _estimate_at(agent: Agent, x_m: float, y_m: float, sigma_x: float, sigma_y: 
     x[X, 0], x[Y, 0] = x_m, y_m
     P[X, X], P[Y, Y] = sigma_x**2, sigma_y**2
     nav._kf.x, nav._kf.P = x, P
+
+
+def test_the_junction_expected_reached_with_the_estimate_short_of_it_is_not_split_off() -> None:
+    """Seed 104: out along a known tunnel to its junction, the estimate 12 m short of
+    it along the tunnel (5 m of sigma along). The junction is the one expected, found
+    by the search over the uncertainty; before, the tunnel was split there and the
+    junction went on the map a second time."""
+    agent = make_agent()
+    t, j, e = _tunnel_home(agent)
+    agent.traversal = Traversal(t, 0, e, j)
+    walls = cross_walls(40.0, 0.0)
+    agent.map.nodes[j].scan_points = body(walls, np.array([40.0, 0.0, 0.0]))
+    agent.map.nodes[j].scan_pose = np.array([40.0, 0.0, 0.0])
+    truth = np.array([40.3, 0.2, 0.0])
+    estimate = truth - np.array([12.0, 0.0, 0.0])
+    _estimate_at(agent, estimate[0], estimate[1], 5.0, 1.0)
+    seen = arrival(walls, truth, CROSS, math.pi)  # what the sonar sees from the truth
+    seen.scan_pose = estimate
+    seen.xyz = np.array([estimate[0], estimate[1], -30.0])
+    assert agent._arrive(seen) == j
+    assert e in agent.map.edges  # not split
+    assert len(list(agent.map.places())) == 2
+    assert agent.counts["unexpected_places"] == 0
