@@ -249,22 +249,131 @@ def _enc_value(kind: _Kind, value: Any, where: str) -> Any:
     return [_enc_float(v) for v in arr.astype(np.float64).tolist()]
 
 
+_JSON: Final = json.JSONEncoder(separators=(",", ":"), allow_nan=False, ensure_ascii=False)
+"""``json.dumps(obj, **options)`` is ``JSONEncoder(**options).encode(obj)``: one encoder
+kept for good saves building it on each of the half a million messages of a mission."""
+
+
 def _dumps(obj: object) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode()
+    return _JSON.encode(obj).encode()
+
+
+# The encoders below write the JSON text of a message directly instead of building the
+# dict of _enc_value and dumping it. The bytes are the same: the json module writes an
+# int with int.__repr__, a finite float with float.__repr__, a string with the same
+# function _JSON.encode uses, and a list or dict with the separators "," and ":" and
+# nothing else. Each fast path takes only the plain types the vehicle produces and
+# answers None for anything else (numpy scalars of other types, lists, NaN, a wrong
+# type), which then takes the general path of _enc_value with its checks and messages.
+
+_FAST_INTS: Final = frozenset({int, np.int64})
+_FAST_FLOATS: Final = frozenset({float, np.float64, np.float32})
+
+
+def _int_json(value: Any) -> str | None:
+    if type(value) in _FAST_INTS:
+        return repr(int(value))
+    return None
+
+
+def _float_json(value: Any) -> str | None:
+    if type(value) in _FAST_FLOATS:
+        x = float(value)
+        if math.isfinite(x):
+            return repr(x)
+    return None
+
+
+def _str_json(value: Any) -> str | None:
+    if type(value) is str:
+        return _JSON.encode(value)
+    return None
+
+
+def _float_array_json(value: Any) -> str | None:
+    if type(value) is not np.ndarray or value.ndim != 1:
+        return None
+    # float16/32/64 only: tolist() of a long double gives numpy scalars, and one may
+    # be finite and still overflow a float64
+    if value.dtype.kind != "f" or value.dtype.itemsize > 8:
+        return None
+    # tolist() gives Python floats, exactly the float64 values astype would give
+    floats = value.tolist()
+    # checked on the list: on the 3-vectors that dominate, np.isfinite(value).all()
+    # costs several times more
+    if all(map(math.isfinite, floats)):
+        return "[" + ",".join(map(repr, floats)) + "]"
+    return None
+
+
+def _int_array_json(value: Any) -> str | None:
+    if type(value) is np.ndarray and value.ndim == 1 and value.dtype.kind in "iu":
+        return "[" + ",".join(map(repr, value.tolist())) + "]"
+    return None
+
+
+def _float_dict_json(value: Any) -> str | None:
+    if type(value) is not dict:
+        return None
+    items = []
+    for k, v in value.items():
+        text = _float_json(v)
+        if type(k) is not str or text is None:
+            return None
+        items.append(_JSON.encode(k) + ":" + text)
+    return "{" + ",".join(items) + "}"
+
+
+_FAST_JSON: Final[dict[_Kind, typing.Callable[[Any], str | None]]] = {
+    "int": _int_json,
+    "float": _float_json,
+    "str": _str_json,
+    "float_array": _float_array_json,
+    "int_array": _int_array_json,
+    "float_dict": _float_dict_json,
+}
+
+
+class _MessageEncoder:
+    """Writes the JSON of one message class; what depends only on the class (field
+    order, keys, converters) is worked out once, not per message."""
+
+    def __init__(self, cls: type) -> None:
+        self.name = cls.__name__
+        fields = _FIELDS[self.name]
+        # "{" before the first key, "," before the others, as json.dumps writes them
+        self._plan = tuple(
+            (f, ("," if i else "{") + _JSON.encode(f.name) + ":", _FAST_JSON[f.kind])
+            for i, f in enumerate(fields)
+        )
+
+    def encode(self, msg: Message) -> tuple[bytes, int]:
+        parts = []
+        for f, key, fast in self._plan:
+            value = getattr(msg, f.name)
+            text = fast(value)
+            if text is None:
+                text = _JSON.encode(_enc_value(f.kind, value, f"{self.name}.{f.name}"))
+            parts.append(key)
+            parts.append(text)
+        parts.append("}")
+        # checked after every field, as before, so a bad field is reported first
+        stamp = int(msg.stamp_ns)
+        if stamp < 0:
+            raise LogError("stamp_ns must be >= 0", field=f"{self.name}.stamp_ns", value=stamp)
+        return "".join(parts).encode(), stamp
+
+
+_ENCODERS: Final[dict[type, _MessageEncoder]] = {c: _MessageEncoder(c) for c in MESSAGE_TYPES}
 
 
 def _encode_message(msg: object) -> tuple[str, bytes, int]:
     """Return (class name, JSON bytes, stamp) of a message."""
-    name = type(msg).__name__
-    if name not in _FIELDS or _CLASSES[name] is not type(msg):
+    encoder = _ENCODERS.get(type(msg))
+    if encoder is None:
         raise LogError(f"not a message type of hil.messages: {type(msg)!r}")
-    obj = {
-        f.name: _enc_value(f.kind, getattr(msg, f.name), f"{name}.{f.name}") for f in _FIELDS[name]
-    }
-    stamp = obj["stamp_ns"]
-    if stamp < 0:
-        raise LogError("stamp_ns must be >= 0", field=f"{name}.stamp_ns", value=stamp)
-    return name, _dumps(obj), int(stamp)
+    data, stamp = encoder.encode(cast(Message, msg))  # its type is one of them
+    return encoder.name, data, stamp
 
 
 class _Where(Protocol):
@@ -745,8 +854,13 @@ class McapRecorder:
         """Record one message of :mod:`hil.messages` on its topic."""
         self._live()
         name, data, stamp = _encode_message(msg)
-        schema = message_json_schema(_CLASSES[name])
-        channel_id = self._channel(msg.topic, SCHEMA_PREFIX + name, schema)
+        schema_name = SCHEMA_PREFIX + name
+        known = self._channels.get(msg.topic)
+        if known is not None and known[1] == schema_name:
+            channel_id = known[0]
+        else:  # the schema is only needed to register the channel (or report a clash)
+            schema = message_json_schema(_CLASSES[name])
+            channel_id = self._channel(msg.topic, schema_name, schema)
         self._add(channel_id, stamp, data)
 
     def write_record(
