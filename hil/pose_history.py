@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,10 +42,13 @@ class PoseHistory:
         self._p: list[FloatArray] = []
         self._rpy: list[tuple[float, float, float]] = []
         self._s: list[float] = []
-        self._arrays: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
+        # The history is the lists from here on. Entries beyond max_samples are
+        # forgotten by moving this on, and only now and then deleted: deleting the
+        # oldest entry of each list on every add moved the whole history each time.
+        self._first = 0
 
     def __len__(self) -> int:
-        return len(self._t)
+        return len(self._t) - self._first
 
     def add(
         self,
@@ -55,38 +59,47 @@ class PoseHistory:
         yaw: float,
         path_m: float,
     ) -> None:
-        if self._t and stamp_ns <= self._t[-1]:
+        t = self._t
+        if len(t) > self._first and stamp_ns <= t[-1]:
             return  # duplicates and out-of-order samples add nothing
-        if self._rpy:
+        if len(t) > self._first:
             prev = self._rpy[-1][2]
             yaw = prev + math.atan2(math.sin(yaw - prev), math.cos(yaw - prev))
-        self._arrays = None
-        self._t.append(int(stamp_ns))
+        t.append(int(stamp_ns))
         self._p.append(np.asarray(position_world, dtype=np.float64))
         self._rpy.append((roll, pitch, yaw))
         self._s.append(float(path_m))
-        if self.max_samples and len(self._t) > self.max_samples:
-            drop = len(self._t) - self.max_samples
-            del self._t[:drop], self._p[:drop], self._rpy[:drop], self._s[:drop]
+        keep = self.max_samples
+        if keep and len(t) - self._first > keep:
+            self._first = len(t) - keep
+            if self._first >= keep:  # as many forgotten as kept: drop them for good
+                del t[: self._first], self._p[: self._first]
+                del self._rpy[: self._first], self._s[: self._first]
+                self._first = 0
 
     def add_ground_truth(self, gt: GroundTruth) -> None:
         roll, pitch, yaw = euler_from_q_wxyz(gt.q_wxyz)
         self.add(gt.stamp_ns, gt.position_world, roll, pitch, yaw, gt.path_m)
 
     def covers(self, stamp_ns: int) -> bool:
-        return bool(self._t) and self._t[0] <= stamp_ns <= self._t[-1]
+        t = self._t
+        return len(t) > self._first and t[self._first] <= stamp_ns <= t[-1]
 
     def at(self, stamps_ns: NDArray[np.int64]) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(positions (n,3), rotations body->world (n,3,3), path_m (n,)) at the stamps."""
-        if self._arrays is None:
-            self._arrays = (
-                np.asarray(self._t, dtype=np.float64),
-                np.asarray(self._p),
-                np.asarray(self._rpy),
-                np.asarray(self._s),
-            )
-        t, p, rpy, s_arr = self._arrays
         q = np.asarray(stamps_ns, dtype=np.float64)
+        # Only the samples that bracket the stamps: np.interp's value at a stamp comes
+        # from the two samples around it alone (or the end sample it is clamped to), so
+        # interpolating on this stretch gives the very numbers the whole history would.
+        lo, hi = self._first, len(self._t)
+        if q.size:
+            t_all = self._t
+            lo = max(bisect_right(t_all, float(q.min()), lo, hi) - 1, lo)
+            hi = min(bisect_left(t_all, float(q.max()), lo, hi) + 1, hi)
+        t = np.asarray(self._t[lo:hi], dtype=np.float64)
+        p = np.asarray(self._p[lo:hi])
+        rpy = np.asarray(self._rpy[lo:hi])
+        s_arr = np.asarray(self._s[lo:hi])
         pos = np.stack([np.interp(q, t, p[:, i]) for i in range(3)], axis=1)
         ang = [np.interp(q, t, rpy[:, i]) for i in range(3)]
         rot = rotations(ang[0], ang[1], ang[2])

@@ -14,7 +14,14 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from hil.clock import SimClock
-from hil.messages import CollisionEvent, GroundTruth, Message, ThrusterCommand, as_reported
+from hil.messages import (
+    CollisionEvent,
+    GroundTruth,
+    ImuSample,
+    Message,
+    ThrusterCommand,
+    as_reported,
+)
 from hil.sensors.config import SensorSuiteConfig
 from hil.sensors.models import GroundTruthSampler, Imu, Pressure, Sonar, Span, Tilt
 from hil.vehicle import Trajectory, Vehicle, VehicleConfig, VehicleState
@@ -92,7 +99,9 @@ class Simulator:
             speed = float(np.linalg.norm(self._last.velocity_world[-1]))
             out.append(CollisionEvent(chunk.collided_at_ns, chunk.position_world[-1].copy(), speed))
         out.sort(key=lambda m: m.stamp_ns)  # stable: same-time order is fixed above
-        out = [m if isinstance(m, GroundTruth) else as_reported(m) for m in out]
+        # at the drivers' precision; the IMU already reports so (one pass for all of its
+        # samples, see reported_imu_blocks), and the ground truth is exact
+        out = [m if isinstance(m, GroundTruth | ImuSample) else as_reported(m) for m in out]
         self._last = chunk
         self.clock.advance_to(int(chunk.stamps_ns[-1]))
         return out

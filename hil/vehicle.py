@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,6 +93,37 @@ class Trajectory:
     path_m: FloatArray
     collided_at_ns: int | None
 
+    @cached_property
+    def table(self) -> FloatArray:
+        """Every quantity side by side, (n, 16), columns as in ``TABLE_COLUMNS``."""
+        out: FloatArray = np.concatenate(
+            [
+                self.position_world,
+                self.yaw[:, None],
+                self.roll[:, None],
+                self.pitch[:, None],
+                self.velocity_world,
+                self.accel_world,
+                self.rates_body,
+                self.path_m[:, None],
+            ],
+            axis=1,
+        )
+        return out
+
+
+# Where each quantity sits in ``Trajectory.table``: columns [start, stop).
+TABLE_COLUMNS: dict[str, tuple[int, int]] = {
+    "position_world": (0, 3),
+    "yaw": (3, 4),
+    "roll": (4, 5),
+    "pitch": (5, 6),
+    "velocity_world": (6, 9),
+    "accel_world": (9, 12),
+    "rates_body": (12, 15),
+    "path_m": (15, 16),
+}
+
 
 def rotation_world_body(roll: float, pitch: float, yaw: float) -> FloatArray:
     """R = Rz(yaw) Ry(pitch) Rx(roll): body (FLU) to world (z up)."""
@@ -129,6 +161,16 @@ class Vehicle:
         self.state = state
         self.in_contact = False
         self.collisions = 0
+        self._offsets: dict[tuple[int, float], NDArray[np.int64]] = {}
+
+    def _substep_offsets(self, substeps: int, dt_s: float) -> NDArray[np.int64]:
+        """The substeps' stamps after the chunk's start (the same every chunk)."""
+        key = (substeps, dt_s)
+        offsets = self._offsets.get(key)
+        if offsets is None:
+            offsets = (np.arange(1, substeps + 1) * round(dt_s * 1e9)).astype(np.int64)
+            self._offsets[key] = offsets
+        return offsets
 
     def advance(
         self,
@@ -162,30 +204,38 @@ class Vehicle:
             s.pitch_rate,
             s.path_m,
         )
-        pos = np.empty((substeps, 3))
-        yaw = np.empty(substeps)
-        roll = np.empty(substeps)
-        pitch = np.empty(substeps)
-        vel = np.empty((substeps, 3))
-        acc = np.empty((substeps, 3))
-        rates = np.empty((substeps, 3))
-        path = np.empty(substeps)
+        # Constants of this command, hoisted out of the substep loop. Each is a whole
+        # subexpression of the formulas below (a product, a negation, or the leading sum
+        # of ``f_w + buoyancy - ...``, which Python evaluates first), so every result
+        # rounds exactly as with the formulas written out in full.
+        dl0, dl1, dl2, dl3 = dl
+        dq0, dq1, dq2, dq3 = dq
+        f_w_buoyant = f_w + c.net_buoyancy_n
+        neg_roll_k = -c.roll_restoring_nm_per_rad
+        neg_pitch_k = -c.pitch_restoring_nm_per_rad
+        roll_damping, pitch_damping = c.roll_damping, c.pitch_damping
+        yaw_to_roll = c.yaw_to_roll_coupling * n_r
+        surge_to_pitch = c.surge_to_pitch_coupling_m * f_u
+        i_yaw, i_roll, i_pitch = c.yaw_inertia_kgm2, c.roll_inertia_kgm2, c.pitch_inertia_kgm2
+        sin, cos, atan2, sqrt = math.sin, math.cos, math.atan2, math.sqrt
+        # Python lists while stepping (numpy row writes cost more than the dynamics);
+        # vectors go in flat, (x, y, z) after (x, y, z), the quickest for numpy to take.
+        pos_l: list[float] = []
+        yaw_l: list[float] = []
+        roll_l: list[float] = []
+        pitch_l: list[float] = []
+        vel_l: list[float] = []
+        acc_l: list[float] = []
+        rates_l: list[float] = []
+        path_l: list[float] = []
         x, y, z, psi, u, v, w, r, phi, theta, p, q, sp = start
-        for k in range(substeps):
-            du = (f_u - dl[0] * u - dq[0] * abs(u) * u) / m_u
-            dv = (f_v - dl[1] * v - dq[1] * abs(v) * v) / m_v
-            dw = (f_w + c.net_buoyancy_n - dl[2] * w - dq[2] * abs(w) * w) / m_w
-            dr = (n_r - dl[3] * r - dq[3] * abs(r) * r) / c.yaw_inertia_kgm2
-            dp = (
-                -c.roll_restoring_nm_per_rad * math.sin(phi)
-                - c.roll_damping * p
-                + c.yaw_to_roll_coupling * n_r
-            ) / c.roll_inertia_kgm2
-            dq_ = (
-                -c.pitch_restoring_nm_per_rad * math.sin(theta)
-                - c.pitch_damping * q
-                - c.surge_to_pitch_coupling_m * f_u
-            ) / c.pitch_inertia_kgm2
+        for _ in range(substeps):
+            du = (f_u - dl0 * u - dq0 * abs(u) * u) / m_u
+            dv = (f_v - dl1 * v - dq1 * abs(v) * v) / m_v
+            dw = (f_w_buoyant - dl2 * w - dq2 * abs(w) * w) / m_w
+            dr = (n_r - dl3 * r - dq3 * abs(r) * r) / i_yaw
+            dp = (neg_roll_k * sin(phi) - roll_damping * p + yaw_to_roll) / i_roll
+            dq_ = (neg_pitch_k * sin(theta) - pitch_damping * q - surge_to_pitch) / i_pitch
             u += du * dt_s
             v += dv * dt_s
             w += dw * dt_s
@@ -194,33 +244,44 @@ class Vehicle:
             q += dq_ * dt_s
             phi += p * dt_s
             theta += q * dt_s
-            cy, sy = math.cos(psi), math.sin(psi)
+            cy, sy = cos(psi), sin(psi)
             vx = cy * u - sy * v
             vy = sy * u + cy * v
             # planar acceleration in the world: rotate body accel plus the turning term
-            ax = cy * (du - v * r) - sy * (dv + u * r)
-            ay = sy * (du - v * r) + cy * (dv + u * r)
+            du_turn = du - v * r
+            dv_turn = dv + u * r
+            ax = cy * du_turn - sy * dv_turn
+            ay = sy * du_turn + cy * dv_turn
             x += vx * dt_s
             y += vy * dt_s
             z += w * dt_s
-            psi = math.atan2(math.sin(psi + r * dt_s), math.cos(psi + r * dt_s))
-            sp += math.sqrt(vx * vx + vy * vy + w * w) * dt_s
-            pos[k] = (x, y, z)
-            yaw[k] = psi
-            roll[k] = phi
-            pitch[k] = theta
-            vel[k] = (vx, vy, w)
-            acc[k] = (ax, ay, dw)
-            rates[k] = (p, q, r)
-            path[k] = sp
-        stamps = start_ns + (np.arange(1, substeps + 1) * round(dt_s * 1e9)).astype(np.int64)
+            turned = psi + r * dt_s
+            psi = atan2(sin(turned), cos(turned))
+            sp += sqrt(vx * vx + vy * vy + w * w) * dt_s
+            pos_l.extend((x, y, z))
+            yaw_l.append(psi)
+            roll_l.append(phi)
+            pitch_l.append(theta)
+            vel_l.extend((vx, vy, w))
+            acc_l.extend((ax, ay, dw))
+            rates_l.extend((p, q, r))
+            path_l.append(sp)
+        pos = np.array(pos_l).reshape(substeps, 3)
+        yaw = np.array(yaw_l)
+        roll = np.array(roll_l)
+        pitch = np.array(pitch_l)
+        vel = np.array(vel_l).reshape(substeps, 3)
+        acc = np.array(acc_l).reshape(substeps, 3)
+        rates = np.array(rates_l).reshape(substeps, 3)
+        path = np.array(path_l)
+        stamps = start_ns + self._substep_offsets(substeps, dt_s)
 
         # Contact: the hull's nose, centre and tail against the walls.
         half = 0.5 * c.length_m - c.hull_radius_m
-        fwd = np.stack(
-            [np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), -np.sin(pitch)], axis=1
-        )
-        probes = np.concatenate([pos + half * fwd, pos, pos - half * fwd])
+        cos_pitch = np.cos(pitch)
+        fwd = np.stack([np.cos(yaw) * cos_pitch, np.sin(yaw) * cos_pitch, -np.sin(pitch)], axis=1)
+        reach = half * fwd
+        probes = np.concatenate([pos + reach, pos, pos - reach])
         clearance = world.sdf(probes).reshape(3, substeps).min(axis=0) - c.hull_radius_m
         touching = np.flatnonzero(clearance <= 0.0)
         collided_at: int | None = None

@@ -8,8 +8,10 @@ simulator's substeps are linearly interpolated.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from bisect import bisect_right
+from collections.abc import Iterator, Mapping, Sequence
+from functools import cache, cached_property
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,73 +24,118 @@ from hil.messages import (
     Message,
     RadialSonarScan,
     TiltSample,
+    as_reported,
 )
 from hil.sensors.config import ImuConfig, PressureConfig, SonarConfig, TiltConfig
-from hil.vehicle import GRAVITY_MPS2, Trajectory, quaternion_wxyz
+from hil.vehicle import GRAVITY_MPS2, TABLE_COLUMNS, Trajectory, quaternion_wxyz
 from hil.world.base import World
 
 FloatArray = NDArray[np.float64]
 NS = 1_000_000_000
 
 
-@dataclass(frozen=True)
-class Span:
-    """A chunk of trajectory with its start state prepended, ready for interpolation."""
+_SPAN_FIELDS = tuple(TABLE_COLUMNS)
 
-    stamps_ns: NDArray[np.int64]
-    position_world: FloatArray
-    yaw: FloatArray
-    roll: FloatArray
-    pitch: FloatArray
-    velocity_world: FloatArray
-    accel_world: FloatArray
-    rates_body: FloatArray
-    path_m: FloatArray
+
+class Span:
+    """A chunk of trajectory with its start state prepended, ready for interpolation.
+
+    ``columns`` holds every quantity, one row per component (as in ``TABLE_COLUMNS``)
+    and one column per stamp, so a sensor interpolates all of them in one pass.
+    """
+
+    def __init__(self, stamps_ns: NDArray[np.int64], columns: FloatArray) -> None:
+        self.stamps_ns = stamps_ns
+        self.columns = columns
+        self.start_ns = int(stamps_ns[0])
+        self.end_ns = int(stamps_ns[-1])
+        self._stamps: list[float] = stamps_ns.astype(np.float64).tolist()
+        self._finite = bool(np.isfinite(columns).all())
 
     @classmethod
     def of(cls, previous: Trajectory, chunk: Trajectory) -> Span:
-        def cat(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-            return np.concatenate([a[-1:], b])
+        rows = np.concatenate([previous.table[-1:], chunk.table])
+        rows[:, 3] = _unwrap(rows[:, 3])
+        stamps = np.concatenate([previous.stamps_ns[-1:], chunk.stamps_ns])
+        return cls(stamps, np.ascontiguousarray(rows.T))
 
-        return cls(
-            np.concatenate([previous.stamps_ns[-1:], chunk.stamps_ns]),
-            cat(previous.position_world, chunk.position_world),
-            np.unwrap(np.concatenate([previous.yaw[-1:], chunk.yaw])),
-            cat(previous.roll, chunk.roll),
-            cat(previous.pitch, chunk.pitch),
-            cat(previous.velocity_world, chunk.velocity_world),
-            cat(previous.accel_world, chunk.accel_world),
-            cat(previous.rates_body, chunk.rates_body),
-            cat(previous.path_m, chunk.path_m),
-        )
+    @cached_property
+    def all_rotations(self) -> FloatArray:
+        """Body-to-world rotations at every stamp of the span, (n, 3, 3)."""
+        c = self.columns
+        return rotations(c[4], c[5], c[3])
 
-    def at(self, t_ns: NDArray[np.int64]) -> Mapping[str, FloatArray]:
-        """Every quantity interpolated at the given stamps (within the span), each when
-        it is first asked for (a sensor needs two or three of the eight)."""
-        return _Interpolated(self, t_ns.astype(np.float64))
+    def at(self, stamps_ns: Sequence[int]) -> _Interpolated:
+        """Every quantity interpolated at the given stamps (within the span), as
+        ``np.interp`` on each quantity would give them, bit for bit.
+
+        Most sensors sample on the substeps' own stamps: their values are columns of
+        the span as they are. Other stamps are interpolated with np.interp's formula,
+        ``slope * (t - s[j]) + v[j]`` with ``slope = (v[j + 1] - v[j]) / (s[j + 1] - s[j])``
+        on the interval holding ``t``; the stamps go through Python floats (the same
+        doubles and subtractions as numpy's, at less cost on a handful of values).
+        Stamps outside the span, and non-finite quantities, are left to np.interp.
+        """
+        t = [float(ti) for ti in stamps_ns]
+        s = self._stamps
+        n = len(s)
+        c = self.columns
+        if not t or n < 2 or not (s[0] <= min(t) and max(t) <= s[-1]) or not self._finite:
+            return _Interpolated(self, _interp_rows(np.array(t), np.array(s), c), None)
+        j = [bisect_right(s, ti) - 1 for ti in t]  # s[j] <= t < s[j + 1]
+        on = [s[jk] == tk for jk, tk in zip(j, t, strict=True)]
+        if all(on):
+            return _Interpolated(self, c.take(j, axis=1), j)
+        lo = [jk if jk < n - 2 else n - 2 for jk in j]  # t == s[-1] is on a sample
+        v0 = c.take(lo, axis=1)
+        v1 = c.take([a + 1 for a in lo], axis=1)
+        width = np.array([s[a + 1] - s[a] for a in lo])
+        offset = np.array([tk - s[a] for tk, a in zip(t, lo, strict=True)])
+        values = (v1 - v0) / width * offset + v0
+        if any(on):
+            hits = [k for k, on_k in enumerate(on) if on_k]
+            values[:, hits] = c.take([j[k] for k in hits], axis=1)
+        return _Interpolated(self, values, None)
+
+
+def _interp_rows(t: FloatArray, s: FloatArray, rows: FloatArray) -> FloatArray:
+    return np.stack([np.interp(t, s, row) for row in rows])
+
+
+def _unwrap(yaw: FloatArray) -> FloatArray:
+    """``np.unwrap(yaw)``, bit for bit, without its cost in the usual case.
+
+    When no step reaches pi, np.unwrap corrects nothing: it returns the first value
+    and every later one plus a zero correction (``+ 0.0``, which only turns -0.0
+    into 0.0). Anything else (a turn through +-pi, NaN) goes to np.unwrap itself.
+    """
+    y = yaw.tolist()
+    if all(abs(b - a) < math.pi for a, b in pairwise(y)):
+        up = yaw.copy()
+        up[1:] += 0.0
+        return up
+    out: FloatArray = np.unwrap(yaw)
+    return out
 
 
 class _Interpolated(Mapping[str, FloatArray]):
-    """The quantities of a :class:`Span` at some stamps, interpolated on first use."""
+    """The quantities of a :class:`Span` at some stamps, from their rows ``values``;
+    ``samples``: the span's own stamps they are at, if every one is one of them."""
 
-    def __init__(self, span: Span, t: FloatArray) -> None:
+    def __init__(self, span: Span, values: FloatArray, samples: list[int] | None) -> None:
         self._span = span
-        self._t = t
-        self._s = span.stamps_ns.astype(np.float64)
+        self._values = values
+        self._samples = samples
         self._done: dict[str, FloatArray] = {}
 
     def __getitem__(self, key: str) -> FloatArray:
         done = self._done.get(key)
         if done is not None:
             return done
-        if key not in _SPAN_FIELDS:
-            raise KeyError(key)
-        v: FloatArray = getattr(self._span, key)
-        t, s = self._t, self._s
-        if v.ndim == 1:
-            out: FloatArray = np.interp(t, s, v)
-        else:
-            out = np.stack([np.interp(t, s, v[:, i]) for i in range(v.shape[1])], axis=1)
+        a, b = TABLE_COLUMNS[key]
+        # Each quantity C-contiguous, (n,) or (n, 3), as np.interp and np.stack gave.
+        values = self._values
+        out = np.ascontiguousarray(values[a] if b == a + 1 else values[a:b].T)
         self._done[key] = out
         return out
 
@@ -98,17 +145,14 @@ class _Interpolated(Mapping[str, FloatArray]):
     def __len__(self) -> int:
         return len(_SPAN_FIELDS)
 
-
-_SPAN_FIELDS = (
-    "position_world",
-    "yaw",
-    "roll",
-    "pitch",
-    "velocity_world",
-    "accel_world",
-    "rates_body",
-    "path_m",
-)
+    def rotations(self) -> FloatArray:
+        """``rotations(roll, pitch, yaw)`` at these stamps. On the span's own stamps,
+        rows of the span's rotations: the same elementwise arithmetic on the same
+        angles, done once for every sensor."""
+        if self._samples is not None:
+            rows: FloatArray = self._span.all_rotations[self._samples]
+            return rows
+        return rotations(self["roll"], self["pitch"], self["yaw"])
 
 
 def rotations(roll: FloatArray, pitch: FloatArray, yaw: FloatArray) -> FloatArray:
@@ -116,24 +160,24 @@ def rotations(roll: FloatArray, pitch: FloatArray, yaw: FloatArray) -> FloatArra
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
+    cy_sp = cy * sp  # each used twice, the same product as written out in full
+    sy_sp = sy * sp
     r = np.empty((len(roll), 3, 3))
     r[:, 0, 0] = cy * cp
-    r[:, 0, 1] = cy * sp * sr - sy * cr
-    r[:, 0, 2] = cy * sp * cr + sy * sr
+    r[:, 0, 1] = cy_sp * sr - sy * cr
+    r[:, 0, 2] = cy_sp * cr + sy * sr
     r[:, 1, 0] = sy * cp
-    r[:, 1, 1] = sy * sp * sr + cy * cr
-    r[:, 1, 2] = sy * sp * cr - cy * sr
+    r[:, 1, 1] = sy_sp * sr + cy * cr
+    r[:, 1, 2] = sy_sp * cr - cy * sr
     r[:, 2, 0] = -sp
     r[:, 2, 1] = cp * sr
     r[:, 2, 2] = cp * cr
     return r
 
 
-def _schedule(next_ns: int, period_ns: int, end_ns: int) -> NDArray[np.int64]:
-    if next_ns > end_ns:
-        return np.empty(0, dtype=np.int64)
-    n = (end_ns - next_ns) // period_ns + 1
-    return next_ns + np.arange(n, dtype=np.int64) * period_ns
+def _schedule(next_ns: int, period_ns: int, end_ns: int) -> list[int]:
+    """Every ``period_ns`` from ``next_ns`` to ``end_ns`` (inclusive)."""
+    return list(range(next_ns, end_ns + 1, period_ns))
 
 
 class Schedule:
@@ -143,11 +187,15 @@ class Schedule:
         self.period_ns = int(period_ns)
         self.next_ns = self.period_ns if first_ns is None else int(first_ns)
 
-    def due(self, span: Span) -> NDArray[np.int64]:
-        stamps = _schedule(self.next_ns, self.period_ns, int(span.stamps_ns[-1]))
-        if stamps.size:
-            self.next_ns = int(stamps[-1]) + self.period_ns
+    def due(self, span: Span) -> list[int]:
+        stamps = _schedule(self.next_ns, self.period_ns, span.end_ns)
+        if stamps:
+            self.next_ns = stamps[-1] + self.period_ns
         return stamps
+
+
+# The per-sample loops below work on Python floats (``tolist``): the same IEEE doubles
+# as numpy's scalars, with the same arithmetic, at a fraction of the cost per element.
 
 
 class Imu:
@@ -157,40 +205,58 @@ class Imu:
         self.schedule = Schedule(round(NS / config.rate_hz))
         self.gyro_bias = rng.normal(0.0, config.gyro_bias_initial, 3)
         self.accel_bias = rng.normal(0.0, config.accel_bias_initial, 3)
+        self._gravity = np.array([0.0, 0.0, GRAVITY_MPS2])
 
     def sample(self, span: Span, out: list[Message]) -> None:
         c = self.config
         stamps = self.schedule.due(span)
-        if stamps.size == 0:
+        if not stamps:
             return
         q = span.at(stamps)
-        rot = rotations(q["roll"], q["pitch"], q["yaw"])
-        f_world = q["accel_world"] + np.array([0.0, 0.0, GRAVITY_MPS2])
+        rot = q.rotations()
+        f_world = q["accel_world"] + self._gravity
         f_body = np.einsum("nji,nj->ni", rot, f_world)
         dt = self.schedule.period_ns / NS
-        n = stamps.size
+        n = len(stamps)
         g_walk = self.rng.normal(0.0, c.gyro_bias_walk * math.sqrt(dt), (n, 3))
         a_walk = self.rng.normal(0.0, c.accel_bias_walk * math.sqrt(dt), (n, 3))
         g_noise = self.rng.normal(0.0, c.gyro_noise_density * math.sqrt(c.rate_hz), (n, 3))
         a_noise = self.rng.normal(0.0, c.accel_noise_density * math.sqrt(c.rate_hz), (n, 3))
-        fault_u = self.rng.random((n, 2))
+        fault_u = self.rng.random((n, 2)).tolist()
         g_bias = self.gyro_bias + np.cumsum(g_walk, axis=0)
         a_bias = self.accel_bias + np.cumsum(a_walk, axis=0)
         self.gyro_bias, self.accel_bias = g_bias[-1].copy(), a_bias[-1].copy()
         gyro = q["rates_body"] + g_bias + g_noise
         accel = f_body + a_bias + a_noise
         faults = c.faults
-        for k in range(n):
-            t = int(stamps[k])
-            if faults.out(t / NS):
+        nan_p, spike_p = faults.nan_probability, faults.spike_probability
+        kept: list[int] = []
+        for k, t in enumerate(stamps):
+            if faults.outages and faults.out(t / NS):
                 continue
-            g, a = gyro[k], accel[k]
-            if fault_u[k, 0] < faults.nan_probability:
-                g, a = np.full(3, np.nan), np.full(3, np.nan)
-            elif fault_u[k, 1] < faults.spike_probability:
-                a = a + faults.spike_magnitude
-                g = g + faults.spike_magnitude
-            out.append(ImuSample(t, a, g))
+            kept.append(k)
+            u_nan, u_spike = fault_u[k]
+            if u_nan < nan_p:
+                gyro[k] = np.nan
+                accel[k] = np.nan
+            elif u_spike < spike_p:
+                accel[k] += faults.spike_magnitude
+                gyro[k] += faults.spike_magnitude
+        accel, gyro = reported_imu_blocks(accel, gyro)
+        for k in kept:
+            out.append(ImuSample(stamps[k], accel[k], gyro[k]))
+
+
+def reported_imu_blocks(accel: FloatArray, gyro: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``as_reported``'s precision for a whole (n, 3) block of IMU samples at once.
+
+    as_reported rounds an ImuSample's arrays element by element, so one call on the
+    blocks gives every row exactly what a call per sample would, at a tenth of the
+    cost. The simulator then leaves the IMU's samples as they are.
+    """
+    block = as_reported(ImuSample(0, accel, gyro))
+    assert isinstance(block, ImuSample)
+    return block.accel_mps2, block.gyro_radps
 
 
 class Pressure:
@@ -202,7 +268,7 @@ class Pressure:
     def sample(self, span: Span, out: list[Message]) -> None:
         c = self.config
         stamps = self.schedule.due(span)
-        if stamps.size == 0:
+        if not stamps:
             return
         depth = -span.at(stamps)["position_world"][:, 2]
         rho_g = c.density_kgm3 * GRAVITY_MPS2
@@ -210,16 +276,15 @@ class Pressure:
         p = p + self.rng.normal(0.0, c.noise_pa, p.shape)
         if c.quantisation_pa > 0:
             p = np.round(p / c.quantisation_pa) * c.quantisation_pa
-        u = self.rng.random((stamps.size, 2))
-        for k in range(stamps.size):
-            t = int(stamps[k])
-            if c.faults.out(t / NS):
+        u = self.rng.random((len(stamps), 2)).tolist()
+        faults = c.faults
+        for t, pk, (u_nan, u_spike) in zip(stamps, p.tolist(), u, strict=True):
+            if faults.outages and faults.out(t / NS):
                 continue
-            pk = float(p[k])
-            if u[k, 0] < c.faults.nan_probability:
+            if u_nan < faults.nan_probability:
                 pk = math.nan
-            elif u[k, 1] < c.faults.spike_probability:
-                pk += c.faults.spike_magnitude
+            elif u_spike < faults.spike_probability:
+                pk += faults.spike_magnitude
             out.append(DepthSample(t, pk, (pk - c.atmosphere_pa) / rho_g))
 
 
@@ -233,21 +298,24 @@ class Tilt:
     def sample(self, span: Span, out: list[Message]) -> None:
         c = self.config
         stamps = self.schedule.due(span)
-        if stamps.size == 0:
+        if not stamps:
             return
         q = span.at(stamps)
-        noise = self.rng.normal(0.0, c.noise_rad, (stamps.size, 2))
-        u = self.rng.random((stamps.size, 2))
-        for k in range(stamps.size):
-            t = int(stamps[k])
-            if c.faults.out(t / NS):
+        noise = self.rng.normal(0.0, c.noise_rad, (len(stamps), 2)).tolist()
+        u = self.rng.random((len(stamps), 2)).tolist()
+        bias_roll, bias_pitch = self.bias.tolist()
+        roll_true, pitch_true = q["roll"].tolist(), q["pitch"].tolist()
+        faults = c.faults
+        for k, t in enumerate(stamps):
+            if faults.outages and faults.out(t / NS):
                 continue
-            roll = float(q["roll"][k] + self.bias[0] + noise[k, 0])
-            pitch = float(q["pitch"][k] + self.bias[1] + noise[k, 1])
-            if u[k, 0] < c.faults.nan_probability:
+            roll = roll_true[k] + bias_roll + noise[k][0]
+            pitch = pitch_true[k] + bias_pitch + noise[k][1]
+            u_nan, u_spike = u[k]
+            if u_nan < faults.nan_probability:
                 roll = pitch = math.nan
-            elif u[k, 1] < c.faults.spike_probability:
-                roll += c.faults.spike_magnitude
+            elif u_spike < faults.spike_probability:
+                roll += faults.spike_magnitude
             out.append(TiltSample(t, roll, pitch))
 
 
@@ -285,6 +353,14 @@ class Sonar:
             -0.5 * ((self.offsets[:, 0] / sw) ** 2 + (self.offsets[:, 1] / sh) ** 2)
         )
         self._turn: list[tuple[int, float, float]] = []
+        # The head only ever points at beams_per_turn angles: their sub-ray directions
+        # in the body frame are worked out once, by beam index within the turn.
+        self.beams_per_turn = config.beams_per_turn
+        step = 2.0 * math.pi / self.beams_per_turn
+        # (beam index times the step, as the head angle always was)
+        angles: FloatArray = np.asarray(np.arange(self.beams_per_turn) * step, dtype=np.float64)
+        self._angle_list: list[float] = angles.tolist()
+        self._d_body = self._directions_body(angles)
 
     def _directions_body(self, angles: FloatArray) -> FloatArray:
         """(beams, subrays, 3) unit directions in the body frame."""
@@ -299,57 +375,66 @@ class Sonar:
     def sample(self, span: Span, world: World, out: list[Message]) -> None:
         c = self.config
         stamps = self.schedule.due(span)
-        if stamps.size == 0:
+        if not stamps:
             return
-        n = stamps.size
-        idx = self.beam_index + np.arange(n)
+        n = len(stamps)
+        bpt = self.beams_per_turn
+        in_turn = [(self.beam_index + k) % bpt for k in range(n)]
         self.beam_index += n
-        step = 2.0 * math.pi / c.beams_per_turn
-        angles = np.mod(idx, c.beams_per_turn) * step
         q = span.at(stamps)
-        rot = rotations(q["roll"], q["pitch"], q["yaw"])
-        d_body = self._directions_body(angles)
+        rot = q.rotations()
+        d_body = self._d_body[in_turn]
         d_world = np.einsum("nij,nkj->nki", rot, d_body)
         m = d_world.shape[1]
-        origins = np.repeat(q["position_world"], m, axis=0)
+        origins = q["position_world"] if m == 1 else np.repeat(q["position_world"], m, axis=0)
         dirs = d_world.reshape(-1, 3)
         ranges = world.cast_rays(origins, dirs, c.max_range_m).reshape(n, m)
         strength = np.zeros((n, m))
         hit = np.isfinite(ranges) & (ranges > 0)
-        if np.any(hit):
-            pts = origins[hit.reshape(-1)] + dirs[hit.reshape(-1)] * ranges[hit][:, None]
+        cols = np.nonzero(hit)[1]
+        if cols.size:
+            hit_flat = hit.reshape(-1)
+            hit_dirs = dirs[hit_flat]
+            pts = origins[hit_flat] + hit_dirs * ranges[hit][:, None]
             normal = _normals(world, pts)
-            cos_inc = np.abs(np.einsum("ij,ij->i", normal, dirs[hit.reshape(-1)]))
-            strength[hit] = np.broadcast_to(self.pattern, (n, m))[hit] * cos_inc
+            cos_inc = np.abs(np.einsum("ij,ij->i", normal, hit_dirs))
+            # each hit sub-ray's own pattern weight (row-major order, as ``hit`` selects)
+            strength[hit] = self.pattern[cols] * cos_inc
+        every = np.arange(n)
         best = np.argmax(strength, axis=1)
-        best_strength = strength[np.arange(n), best]
-        rng_m = np.where(
-            best_strength >= self.DETECTION_THRESHOLD, ranges[np.arange(n), best], np.nan
-        )
+        best_strength = strength[every, best]
+        rng_m = np.where(best_strength >= self.DETECTION_THRESHOLD, ranges[every, best], np.nan)
         noise = self.rng.normal(0.0, c.range_noise_m, n)
-        u = self.rng.random((n, 4))
-        spurious = self.rng.uniform(0.3, c.max_range_m, n)
-        for k in range(n):
-            t = int(stamps[k])
-            r = float(rng_m[k] + noise[k])
-            inten = float(min(1.0, best_strength[k]))
-            if u[k, 0] < c.dropout_probability:
+        u = self.rng.random((n, 4)).tolist()
+        spurious = self.rng.uniform(0.3, c.max_range_m, n).tolist()
+        noisy = (rng_m + noise).tolist()
+        strongest = best_strength.tolist()
+        faults = c.faults
+        max_range = c.max_range_m
+        horizontal = self.plane == "horizontal"
+        angle_of = self._angle_list
+        for k, t in enumerate(stamps):
+            r = noisy[k]
+            inten = min(1.0, strongest[k])
+            u0, u1, u2, u3 = u[k]
+            if u0 < c.dropout_probability:
                 r, inten = math.nan, 0.0
-            elif u[k, 1] < c.spurious_probability:
-                r, inten = float(spurious[k]), float(0.05 + 0.3 * u[k, 3])
-            if u[k, 2] < c.faults.nan_probability:
+            elif u1 < c.spurious_probability:
+                r, inten = spurious[k], 0.05 + 0.3 * u3
+            if u2 < faults.nan_probability:
                 r = math.nan
-            elif u[k, 3] < c.faults.spike_probability:
-                r += c.faults.spike_magnitude
-            if math.isfinite(r) and not 0.0 < r < c.max_range_m:
+            elif u3 < faults.spike_probability:
+                r += faults.spike_magnitude
+            if math.isfinite(r) and not 0.0 < r < max_range:
                 r = math.nan
-            if c.faults.out(t / NS):
+            if faults.outages and faults.out(t / NS):
                 continue
-            if self.plane == "horizontal":
-                out.append(HorizontalSonarBeam(t, float(angles[k]), r, inten, c.max_range_m))
+            j = in_turn[k]
+            if horizontal:
+                out.append(HorizontalSonarBeam(t, angle_of[j], r, inten, max_range))
             else:
-                self._turn.append((t, float(angles[k]), r))
-                if int(idx[k] % c.beams_per_turn) == c.beams_per_turn - 1:
+                self._turn.append((t, angle_of[j], r))
+                if j == bpt - 1:
                     self._emit_turn(out)
 
     def _emit_turn(self, out: list[Message]) -> None:
@@ -368,13 +453,25 @@ class Sonar:
         self._turn = []
 
 
+@cache
+def _normal_offsets(h: float) -> FloatArray:
+    """The six probes of a central difference, +-h along each axis."""
+    return np.array([[h, 0, 0], [-h, 0, 0], [0, h, 0], [0, -h, 0], [0, 0, h], [0, 0, -h]])
+
+
 def _normals(world: World, points: FloatArray, h: float = 0.05) -> FloatArray:
-    """Unit wall normals from central differences of the signed distance."""
-    offsets = np.array([[h, 0, 0], [-h, 0, 0], [0, h, 0], [0, -h, 0], [0, 0, h], [0, 0, -h]])
+    """Unit wall normals from central differences of the signed distance.
+
+    A world with a ``normals(points, step_m)`` method (the grid worlds) computes the
+    very same differences in one compiled pass; any other world goes through ``sdf``.
+    """
+    compiled = getattr(world, "normals", None)
+    if compiled is not None:
+        result: FloatArray = compiled(points, h)
+        return result
+    offsets = _normal_offsets(h)
     vals = world.sdf((points[:, None, :] + offsets[None]).reshape(-1, 3)).reshape(-1, 6)
-    g = np.stack(
-        [vals[:, 0] - vals[:, 1], vals[:, 2] - vals[:, 3], vals[:, 4] - vals[:, 5]], axis=1
-    )
+    g = vals[:, 0::2] - vals[:, 1::2]  # (+x) - (-x), (+y) - (-y), (+z) - (-z)
     norm = np.linalg.norm(g, axis=1, keepdims=True)
     out: FloatArray = g / np.where(norm > 0, norm, 1.0)
     return out
@@ -386,20 +483,23 @@ class GroundTruthSampler:
         self.next_ns = 0
 
     def sample(self, span: Span, out: list[Message]) -> None:
-        stamps = _schedule(self.next_ns, self.period_ns, int(span.stamps_ns[-1]))
-        stamps = stamps[stamps >= span.stamps_ns[0]]
-        if stamps.size == 0:
+        start = span.start_ns
+        stamps = [t for t in _schedule(self.next_ns, self.period_ns, span.end_ns) if t >= start]
+        if not stamps:
             return
-        self.next_ns = int(stamps[-1]) + self.period_ns
+        self.next_ns = stamps[-1] + self.period_ns
         q = span.at(stamps)
-        for k in range(stamps.size):
+        position, velocity, rates = q["position_world"], q["velocity_world"], q["rates_body"]
+        roll, pitch, yaw = q["roll"].tolist(), q["pitch"].tolist(), q["yaw"].tolist()
+        path = q["path_m"].tolist()
+        for k, t in enumerate(stamps):
             out.append(
                 GroundTruth(
-                    int(stamps[k]),
-                    q["position_world"][k],
-                    quaternion_wxyz(float(q["roll"][k]), float(q["pitch"][k]), float(q["yaw"][k])),
-                    q["velocity_world"][k],
-                    q["rates_body"][k],
-                    float(q["path_m"][k]),
+                    t,
+                    position[k],
+                    quaternion_wxyz(roll[k], pitch[k], yaw[k]),
+                    velocity[k],
+                    rates[k],
+                    path[k],
                 )
             )

@@ -39,6 +39,10 @@ class GridWorld:
     def sdf(self, points: ArrayLike) -> FloatArray:
         return self.grid.sdf(points)
 
+    def normals(self, points: ArrayLike, step_m: float) -> FloatArray:
+        """Wall normals by central differences of the SDF (see ``SparseSdfGrid.normals``)."""
+        return self.grid.normals(points, step_m)
+
     def bounds(self) -> tuple[FloatArray, FloatArray]:
         coords = np.argwhere(self.grid.block_index >= 0)
         span = 8 * self.grid.resolution_m

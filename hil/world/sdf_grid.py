@@ -8,7 +8,8 @@ distance to the nearest wall allows, never shorter than a quarter sample) and th
 wall crossing is refined by bisection on the interpolated field, so ranges are
 accurate to millimetres on smooth walls however coarse the grid.
 
-The kernels are compiled with numba on first use and cached on disk.
+The kernels (:mod:`hil.world.sdf_kernels`) are compiled with numba on first use and
+cached on disk.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from hil.errors import WorldError
 
 FloatArray = NDArray[np.float64]
-BLOCK = 8
+BLOCK = 8  # also compiled into sdf_kernels, whose disk cache only sees that file change
 PARALLEL_MIN = 20_000  # below this, threads cost more than they save
 
 
@@ -161,16 +162,33 @@ class SparseSdfGrid:
         d = np.ascontiguousarray(np.atleast_2d(np.asarray(directions, dtype=np.float64)))
         if o.shape != d.shape or o.ndim != 2 or o.shape[1] != 3:
             raise WorldError("origins and directions must both be (N, 3)", field="rays")
-        norms = np.linalg.norm(d, axis=1)
-        if np.any(~np.isfinite(norms)) or np.any(norms == 0):
+        kernels = _kernels()
+        unit = np.empty_like(d)
+        if not kernels["unit_rows"](d, unit):  # d / np.linalg.norm(d, axis=1)[:, None]
             raise WorldError("ray directions must be finite and non-zero", field="rays")
-        d = d / norms[:, None]
         out = np.empty(o.shape[0])
-        kernel = _kernels()["cast_parallel" if o.shape[0] > PARALLEL_MIN else "cast"]
+        kernel = kernels["cast_parallel" if o.shape[0] > PARALLEL_MIN else "cast"]
         kernel(
             o,
-            d,
+            unit,
             float(max_range_m),
+            self.origin,
+            self.resolution_m,
+            self.block_index,
+            self.blocks,
+            self.band_m,
+            out,
+        )
+        return out
+
+    def normals(self, points: ArrayLike, step_m: float) -> FloatArray:
+        """Unit gradients of the field at ``points`` by central differences of
+        +-``step_m`` (zero gradients stay zero), shape (N, 3)."""
+        p = np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=np.float64)))
+        out = np.empty((p.shape[0], 3))
+        _kernels()["normals"](
+            p,
+            float(step_m),
             self.origin,
             self.resolution_m,
             self.block_index,
@@ -183,188 +201,13 @@ class SparseSdfGrid:
 
 @cache
 def _kernels() -> dict[str, Callable[..., Any]]:
-    import numba
-
-    @numba.njit(cache=True, inline="always")
-    def lookup(i: Any, j: Any, k: Any, index: Any, blocks: Any, band: Any) -> Any:
-        bi = i // BLOCK
-        bj = j // BLOCK
-        bk = k // BLOCK
-        if (
-            i < 0
-            or j < 0
-            or k < 0
-            or bi >= index.shape[0]
-            or bj >= index.shape[1]
-            or bk >= index.shape[2]
-        ):
-            return -band
-        b = index[bi, bj, bk]
-        if b < 0:
-            return -band
-        return blocks[b, i - bi * BLOCK, j - bj * BLOCK, k - bk * BLOCK]
-
-    @numba.njit(cache=True)
-    def trilinear(
-        x: Any, y: Any, z: Any, origin: Any, h: Any, index: Any, blocks: Any, band: Any
-    ) -> Any:
-        u = (x - origin[0]) / h
-        v = (y - origin[1]) / h
-        w = (z - origin[2]) / h
-        i = math.floor(u)
-        j = math.floor(v)
-        k = math.floor(w)
-        fu = u - i
-        fv = v - j
-        fw = w - k
-        i = int(i)
-        j = int(j)
-        k = int(k)
-        c000 = lookup(i, j, k, index, blocks, band)
-        c100 = lookup(i + 1, j, k, index, blocks, band)
-        c010 = lookup(i, j + 1, k, index, blocks, band)
-        c110 = lookup(i + 1, j + 1, k, index, blocks, band)
-        c001 = lookup(i, j, k + 1, index, blocks, band)
-        c101 = lookup(i + 1, j, k + 1, index, blocks, band)
-        c011 = lookup(i, j + 1, k + 1, index, blocks, band)
-        c111 = lookup(i + 1, j + 1, k + 1, index, blocks, band)
-        c00 = c000 + (c100 - c000) * fu
-        c10 = c010 + (c110 - c010) * fu
-        c01 = c001 + (c101 - c001) * fu
-        c11 = c011 + (c111 - c011) * fu
-        c0 = c00 + (c10 - c00) * fv
-        c1 = c01 + (c11 - c01) * fv
-        return c0 + (c1 - c0) * fw
-
-    def sample_body(
-        points: Any, origin: Any, h: Any, index: Any, blocks: Any, band: Any, out: Any, n: Any
-    ) -> None:
-        out[n] = trilinear(points[n, 0], points[n, 1], points[n, 2], origin, h, index, blocks, band)
-
-    sample_one = numba.njit(cache=True, inline="always")(sample_body)
-
-    @numba.njit(cache=True, parallel=True)
-    def sample_parallel(
-        points: Any, origin: Any, h: Any, index: Any, blocks: Any, band: Any, out: Any
-    ) -> None:
-        for n in numba.prange(points.shape[0]):
-            sample_one(points, origin, h, index, blocks, band, out, n)
-
-    @numba.njit(cache=True)
-    def sample_serial(
-        points: Any, origin: Any, h: Any, index: Any, blocks: Any, band: Any, out: Any
-    ) -> None:
-        for n in range(points.shape[0]):
-            sample_one(points, origin, h, index, blocks, band, out, n)
-
-    @numba.njit(cache=True, inline="always")
-    def cast_one(
-        origins: Any,
-        dirs: Any,
-        max_range: Any,
-        origin: Any,
-        h: Any,
-        index: Any,
-        blocks: Any,
-        band: Any,
-        out: Any,
-        n: Any,
-    ) -> None:
-        min_step = 0.25 * h
-        ox = origins[n, 0]
-        oy = origins[n, 1]
-        oz = origins[n, 2]
-        dx = dirs[n, 0]
-        dy = dirs[n, 1]
-        dz = dirs[n, 2]
-        d = trilinear(ox, oy, oz, origin, h, index, blocks, band)
-        if d <= 0.0:
-            out[n] = 0.0
-            return
-        t = 0.0
-        hit = math.inf
-        while t < max_range:
-            step = 0.9 * d
-            if step < min_step:
-                step = min_step
-            t_next = t + step
-            if t_next > max_range:
-                t_next = max_range
-            d_next = trilinear(
-                ox + t_next * dx,
-                oy + t_next * dy,
-                oz + t_next * dz,
-                origin,
-                h,
-                index,
-                blocks,
-                band,
-            )
-            if d_next <= 0.0:
-                a = t
-                b = t_next
-                for _ in range(30):
-                    m = 0.5 * (a + b)
-                    if (
-                        trilinear(
-                            ox + m * dx,
-                            oy + m * dy,
-                            oz + m * dz,
-                            origin,
-                            h,
-                            index,
-                            blocks,
-                            band,
-                        )
-                        > 0.0
-                    ):
-                        a = m
-                    else:
-                        b = m
-                    if b - a < 1e-5:
-                        break
-                    # (bisection on the interpolated field)
-                hit = 0.5 * (a + b)
-                break
-            if t_next >= max_range:
-                break
-            t = t_next
-            d = d_next
-        out[n] = hit if hit < max_range else math.inf
-
-    @numba.njit(cache=True, parallel=True)
-    def cast_parallel(
-        origins: Any,
-        dirs: Any,
-        max_range: Any,
-        origin: Any,
-        h: Any,
-        index: Any,
-        blocks: Any,
-        band: Any,
-        out: Any,
-    ) -> None:
-        for n in numba.prange(origins.shape[0]):
-            cast_one(origins, dirs, max_range, origin, h, index, blocks, band, out, n)
-
-    @numba.njit(cache=True)
-    def cast_serial(
-        origins: Any,
-        dirs: Any,
-        max_range: Any,
-        origin: Any,
-        h: Any,
-        index: Any,
-        blocks: Any,
-        band: Any,
-        out: Any,
-    ) -> None:
-        for n in range(origins.shape[0]):
-            cast_one(origins, dirs, max_range, origin, h, index, blocks, band, out, n)
+    from hil.world import sdf_kernels as k  # imports numba: only once a query needs it
 
     return {
-        "sample": sample_serial,
-        "sample_parallel": sample_parallel,
-        "cast": cast_serial,
-        "cast_parallel": cast_parallel,
+        "sample": k.sample_serial,
+        "sample_parallel": k.sample_parallel,
+        "cast": k.cast_serial,
+        "cast_parallel": k.cast_parallel,
+        "normals": k.normals_serial,
+        "unit_rows": k.unit_rows,
     }
