@@ -183,6 +183,19 @@ def _dead_end_walls() -> np.ndarray:
     return np.vstack(walls)
 
 
+def _surveyed_tether(agent: Agent, walls: np.ndarray) -> int:
+    """The tether at the origin, its survey (``walls``) taken there heading +x."""
+    return agent.map.add_place(
+        "tether",
+        np.array([0.0, 0.0, -5.0]),
+        np.diag([0.01, 0.01, 1e-4]),
+        0,
+        [np.pi],
+        scan_points=walls.copy(),
+        scan_pose=np.array([0.0, 0.0, 0.0]),
+    )
+
+
 def test_docking_searches_the_estimates_own_uncertainty_when_the_grid_misses() -> None:
     """After a long mission the estimate can be metres across a tunnel the vehicle is
     truly in (7 m, with 2.3 m of sigma across): the fixed grid of initial guesses does
@@ -194,15 +207,7 @@ def test_docking_searches_the_estimates_own_uncertainty_when_the_grid_misses() -
 
     agent = agent_at_start()
     walls = _dead_end_walls()
-    tether = agent.map.add_place(
-        "tether",
-        np.array([0.0, 0.0, -5.0]),
-        np.diag([0.01, 0.01, 1e-4]),
-        0,
-        [np.pi],
-        scan_points=walls.copy(),  # the tether's survey, taken at (0, 0) heading +x
-        scan_pose=np.array([0.0, 0.0, 0.0]),
-    )
+    tether = _surveyed_tether(agent, walls)
     truth = np.array([-2.0, 0.0])
     estimate = np.array([-2.0, 7.0, 0.0])  # 7 m across the tunnel
     nav = agent.navigator.nav
@@ -430,15 +435,7 @@ def test_the_tether_found_at_the_end_of_a_tunnel_taken_for_new_is_the_tether() -
 
     agent = agent_at_start()
     walls = _dead_end_walls()
-    tether = agent.map.add_place(
-        "tether",
-        np.array([0.0, 0.0, -5.0]),
-        np.diag([0.01, 0.01, 1e-4]),
-        0,
-        [np.pi],
-        scan_points=walls.copy(),
-        scan_pose=np.array([0.0, 0.0, 0.0]),
-    )
+    tether = _surveyed_tether(agent, walls)
     start = agent.map.add_place(
         "junction", np.array([-60.0, 7.0, -5.0]), np.diag([0.5, 0.5, 1e-3]), 0, [0.0, np.pi]
     )
