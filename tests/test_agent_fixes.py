@@ -183,12 +183,15 @@ def _dead_end_walls() -> np.ndarray:
     return np.vstack(walls)
 
 
-def _surveyed_tether(agent: Agent, walls: np.ndarray) -> int:
-    """The tether at the origin, its survey (``walls``) taken there heading +x."""
+def _surveyed_place(
+    agent: Agent, walls: np.ndarray, kind: str = "tether", sigma_m: float = 0.1
+) -> int:
+    """A place at the origin (the tether by default), its survey (``walls``) taken
+    there heading +x."""
     return agent.map.add_place(
-        "tether",
+        kind,
         np.array([0.0, 0.0, -5.0]),
-        np.diag([0.01, 0.01, 1e-4]),
+        np.diag([sigma_m**2, sigma_m**2, 1e-4]),
         0,
         [np.pi],
         scan_points=walls.copy(),
@@ -207,7 +210,7 @@ def test_docking_searches_the_estimates_own_uncertainty_when_the_grid_misses() -
 
     agent = agent_at_start()
     walls = _dead_end_walls()
-    tether = _surveyed_tether(agent, walls)
+    tether = _surveyed_place(agent, walls)
     truth = np.array([-2.0, 0.0])
     estimate = np.array([-2.0, 7.0, 0.0])  # 7 m across the tunnel
     nav = agent.navigator.nav
@@ -245,15 +248,7 @@ def test_a_known_place_is_found_over_the_uncertainty_not_only_at_the_estimate() 
     def setup(sigma_along: float) -> tuple[Agent, int, Arrival]:
         agent = agent_at_start()
         walls = _dead_end_walls()
-        place = agent.map.add_place(
-            "dead_end",
-            np.array([0.0, 0.0, -5.0]),
-            np.diag([0.04, 0.04, 1e-4]),
-            0,
-            [np.pi],
-            scan_points=walls.copy(),
-            scan_pose=np.array([0.0, 0.0, 0.0]),
-        )
+        place = _surveyed_place(agent, walls, kind="dead_end", sigma_m=0.2)
         P = agent.navigator.nav._kf.P
         P[X, X], P[Y, Y] = sigma_along**2, 0.5**2
         truth = np.array([-1.0, 0.0])
@@ -435,7 +430,7 @@ def test_the_tether_found_at_the_end_of_a_tunnel_taken_for_new_is_the_tether() -
 
     agent = agent_at_start()
     walls = _dead_end_walls()
-    tether = _surveyed_tether(agent, walls)
+    tether = _surveyed_place(agent, walls)
     start = agent.map.add_place(
         "junction", np.array([-60.0, 7.0, -5.0]), np.diag([0.5, 0.5, 1e-3]), 0, [0.0, np.pi]
     )
