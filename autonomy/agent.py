@@ -76,6 +76,8 @@ EDGE_ANCHORS = 3  # tunnels whose landmarks' shared error the filter holds as a 
 ROOM_SPUR_M = 12.0  # a dead end at most this far along a new tunnel from a junction ...
 ROOM_WIDTH_M = 7.0  # ... in a space at least this wide across it is a room off a tunnel
 SAME_PLACE_M = 8.0  # a place found this near the one the map expects is that place
+LEAVE_OFF_MIDDLE_M = 3.0  # leaving a place from further off its middle goes through it
+LEAVE_LEAD_M = 6.0  # ... and on straight along a new branch this far before following it
 SLIDE_FIX_SIGMA_M = 1.5  # a slide image places the vehicle to about a metre along
 # A slide-image fix that moves the estimate further than this along a known tunnel is
 # applied only once another landmark of the tunnel, matched within the time below,
@@ -707,8 +709,40 @@ class Agent:
             if edge is None
             else min(self.pilot.config.leave_m, 0.5 * self.map.edges[edge].length_m)
         )
-        guide = None if edge is None else self._guide(edge, node, n.branches[branch].heading_rad)
-        self.pilot.take(n.branches[branch].heading_rad, pos[:2], quiet_m=quiet, guide=guide)
+        heading = n.branches[branch].heading_rad
+        guide = None if edge is None else self._guide(edge, node, heading)
+        through = self._through_middle(n.xyz[:2], pos[:2], heading, guide)
+        if through is not None:
+            # Found off the place's middle (in one of its mouths, by a search over the
+            # uncertainty): going straight off along another branch's heading from
+            # there meets a wall. The vehicle surveyed again where it stood, and the
+            # place went on the map a second time, 6 m from itself (seed 108).
+            guide = through
+            gap = float(np.linalg.norm(pos[:2] - n.xyz[:2]))
+            quiet = math.hypot(gap, self.pilot.config.leave_m if quiet is None else quiet)
+        self.pilot.take(heading, pos[:2], quiet_m=quiet, guide=guide)
+
+    @staticmethod
+    def _through_middle(
+        middle: FloatArray, xy: FloatArray, heading_rad: float, guide: FloatArray | None
+    ) -> FloatArray | None:
+        """The way out along ``heading_rad`` through a place's middle, from ``xy`` more
+        than :data:`LEAVE_OFF_MIDDLE_M` from it (then along the known tunnel's stored
+        path, or :data:`LEAVE_LEAD_M` straight on); None when the vehicle is near the
+        middle or already in the mouth of the branch it leaves by."""
+        off = np.asarray(xy, dtype=np.float64)[:2] - middle[:2]
+        gap = float(np.hypot(off[0], off[1]))
+        if gap <= LEAVE_OFF_MIDDLE_M:
+            return None
+        if abs(wrap(math.atan2(float(off[1]), float(off[0])) - heading_rad)) < math.radians(45):
+            return None  # in this branch's mouth already
+        u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+        if guide is None or len(guide) < 2:
+            ahead = np.stack([middle[:2] + u * LEAVE_LEAD_M])
+        else:
+            ahead = np.asarray(guide, dtype=np.float64)[1:, :2]
+        out: FloatArray = np.vstack([xy[None, :2], middle[None, :2], ahead])
+        return out
 
     def _guide(
         self, edge_id: int, from_node: int, heading_rad: float, xy: FloatArray | None = None

@@ -458,3 +458,37 @@ def test_the_tether_found_at_the_end_of_a_tunnel_taken_for_new_is_the_tether() -
     closure = agent.map.loop_closures[-1]
     assert closure.kept == tether
     assert closure.correction_xy_yaw[1] == pytest.approx(-7.0, abs=0.2)
+
+
+def test_leaving_a_place_found_off_its_middle_goes_through_the_middle() -> None:
+    """Seed 108: the junction expected was found with the vehicle 6 m east of its
+    middle, in its east mouth. Off north from there it met the wall, surveyed where it
+    stood, and mapped the junction a second time. It now steers through the middle
+    and on along the branch; leaving by the mouth it is in, or from the middle, it
+    goes straight off as before."""
+    agent = agent_at_start()
+    east, north = 0.0, np.pi / 2
+    place = agent.map.add_place(
+        "junction", np.array([0.0, 0.0, -5.0]), np.diag([0.1, 0.1, 1e-3]), 0, [np.pi, east, north]
+    )
+    branch_north = agent.map.nodes[place].branch_towards(north, 0.3)
+    branch_east = agent.map.nodes[place].branch_towards(east, 0.3)
+    assert branch_north is not None
+    assert branch_east is not None
+
+    _put_estimate(agent, 6.0, 0.0)  # in the east mouth
+    agent._leave(place, branch_north, None)
+    guide = agent.pilot._guide
+    assert guide is not None
+    assert guide[0] == pytest.approx([6.0, 0.0])
+    assert guide[1] == pytest.approx([0.0, 0.0])  # through the middle
+    assert guide[-1][1] > 3.0
+    assert abs(guide[-1][0]) < 0.5
+    assert agent.pilot._quiet_m > agent.pilot.config.leave_m  # looks from past the middle
+
+    agent._leave(place, branch_east, None)  # out by the mouth it is in
+    assert agent.pilot._guide is None
+
+    _put_estimate(agent, 1.0, 0.5)  # near the middle
+    agent._leave(place, branch_north, None)
+    assert agent.pilot._guide is None
