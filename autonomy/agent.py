@@ -76,6 +76,8 @@ EDGE_ANCHORS = 3  # tunnels whose landmarks' shared error the filter holds as a 
 ROOM_SPUR_M = 12.0  # a dead end at most this far along a new tunnel from a junction ...
 ROOM_WIDTH_M = 7.0  # ... in a space at least this wide across it is a room off a tunnel
 SAME_PLACE_M = 8.0  # a place found this near the one the map expects is that place
+OFF_TUNNEL_SHARE = 1.5  # driven more than this share of a known tunnel's length ...
+OFF_TUNNEL_SLACK_M = 20.0  # ... plus this, the vehicle is not on that tunnel
 LEAVE_OFF_MIDDLE_M = 3.0  # leaving a place from further off its middle goes through it
 LEAVE_LEAD_M = 6.0  # ... and on straight along a new branch this far before following it
 SLIDE_FIX_SIGMA_M = 1.5  # a slide image places the vehicle to about a metre along
@@ -202,6 +204,10 @@ class Agent:
         self.traversal: Traversal | None = None
         self.plan: list[tuple[int, int]] = []
         self._pending_branch: tuple[int, int] | None = None
+        # the place whose survey last registered the vehicle's pose (a relocalisation
+        # or loop closure the filter accepted): where the vehicle is relative to it is
+        # known, not only where the estimate has it
+        self._registered_at: int | None = None
         self.last_seen: dict[str, int] = {}
         self.collisions = 0
         self.energy_used_wh = 0.0
@@ -711,12 +717,18 @@ class Agent:
         )
         heading = n.branches[branch].heading_rad
         guide = None if edge is None else self._guide(edge, node, heading)
-        through = self._through_middle(n.xyz[:2], pos[:2], heading, guide)
+        through = (
+            self._through_middle(n.xyz[:2], pos[:2], heading, guide)
+            if self._registered_at == node
+            else None  # where the vehicle is in the place is not known well enough
+        )
         if through is not None:
             # Found off the place's middle (in one of its mouths, by a search over the
             # uncertainty): going straight off along another branch's heading from
             # there meets a wall. The vehicle surveyed again where it stood, and the
-            # place went on the map a second time, 6 m from itself (seed 108).
+            # place went on the map a second time, 6 m from itself (seed 108). Only
+            # when the place's survey registered: steered by an estimate 4 m off, the
+            # vehicle went from the true middle into a wall (seed 110).
             guide = through
             gap = float(np.linalg.norm(pos[:2] - n.xyz[:2]))
             quiet = math.hypot(gap, self.pilot.config.leave_m if quiet is None else quiet)
@@ -768,6 +780,7 @@ class Agent:
         """Put an arrival into the map; returns the place the vehicle is now at."""
         trav = self.traversal
         assert trav is not None
+        self._registered_at = None
         self.counts["arrivals"] += 1
         self.counts["junctions" if arrival.kind == "junction" else "dead_ends"] += 1
         self.counts["bends"] = self.pilot.bends
@@ -832,6 +845,13 @@ class Agent:
                             self.log(
                                 arrival.stamp_ns, "edge_blocked", f"tunnel {edge.id} not passable"
                             )
+                        elif arrival.kind == "dead_end" and self._beyond_tunnel(trav, edge):
+                            self.log(
+                                arrival.stamp_ns,
+                                "off_tunnel",
+                                f"a dead end {self._driven_m(trav):.0f} m along tunnel {edge.id}"
+                                f" of {edge.length_m:.0f} m: not on it",
+                            )
                         elif arrival.kind == "dead_end":
                             # A dead end in a tunnel already followed is the sonar's
                             # mistake (rubble, a stall), not the tunnel's: push on along
@@ -852,7 +872,20 @@ class Agent:
                     )
                 trav.edge = trav.expect = None
                 return self._new_place(arrival, trav)
-            self._relocalise_at(node, arrival, registration=found)
+            reg = self._relocalise_at(node, arrival, registration=found)
+            if reg is None and found is None:
+                # Near where the map has it, but the survey did not register from the
+                # estimate: search over the uncertainty before going on with the
+                # estimate as it is. Seed 104 went on 5 m off (in the junction's north
+                # mouth, taken for its east one) and followed the wrong tunnel 320 m.
+                found = self._find_place(node, arrival)
+                if found is None or self._relocalise_at(node, arrival, registration=found) is None:
+                    self.log(
+                        arrival.stamp_ns,
+                        "relocalisation_failed",
+                        f"at place {node}: its survey does not register; the estimate is kept",
+                        node=node,
+                    )
             self.traversal = None
             return node
         return self._new_place(arrival, trav)
@@ -1190,6 +1223,8 @@ class Agent:
         correction[2] = wrap(float(correction[2]))
         R = self._fix_covariance(n.covariance_xy_yaw, reg.covariance)
         outcome = self.navigator.nav.update_pose(z, R)
+        if outcome == "accepted":
+            self._registered_at = old
         closure = LoopClosure(
             arrival.stamp_ns,
             old,
@@ -1240,6 +1275,8 @@ class Agent:
         outcome = self.navigator.nav.update_pose(
             z, self._fix_covariance(n.covariance_xy_yaw, reg.covariance)
         )
+        if outcome == "accepted":
+            self._registered_at = node
         self._record_fix(arrival.stamp_ns, outcome, f"at place {node}", node=node)
         return reg
 
@@ -1377,6 +1414,14 @@ class Agent:
             if ahead is not None:
                 ways.append(ahead + max(0.0, edge.length_m - driven))
         return min(ways) if ways else fallback
+
+    def _beyond_tunnel(self, trav: Traversal, edge: Edge) -> bool:
+        """Driven so much further than the known tunnel is long (the share and slack of
+        :data:`OFF_TUNNEL_SHARE`, :data:`OFF_TUNNEL_SLACK_M`) that the vehicle is not on
+        it: a dead end found there is a place of its own, not rubble to push past. Seed
+        104, 5 m off at the junction it left, followed another tunnel 320 m where the
+        known one was 58 m, and at its end pushed on for 700 s back the way it came."""
+        return self._driven_m(trav) > OFF_TUNNEL_SHARE * edge.length_m + OFF_TUNNEL_SLACK_M
 
     def _driven_m(self, trav: Traversal) -> float:
         """Distance driven on this traversal (across the pilot's fresh starts when it

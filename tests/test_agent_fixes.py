@@ -465,7 +465,8 @@ def test_leaving_a_place_found_off_its_middle_goes_through_the_middle() -> None:
     middle, in its east mouth. Off north from there it met the wall, surveyed where it
     stood, and mapped the junction a second time. It now steers through the middle
     and on along the branch; leaving by the mouth it is in, or from the middle, it
-    goes straight off as before."""
+    goes straight off as before. Only where the place's survey registered the pose:
+    seed 110 steered by an estimate 4 m off from the true middle into a wall."""
     agent = agent_at_start()
     east, north = 0.0, np.pi / 2
     place = agent.map.add_place(
@@ -477,6 +478,9 @@ def test_leaving_a_place_found_off_its_middle_goes_through_the_middle() -> None:
     assert branch_east is not None
 
     _put_estimate(agent, 6.0, 0.0)  # in the east mouth
+    agent._leave(place, branch_north, None)
+    assert agent.pilot._guide is None  # the place's survey did not register: not known
+    agent._registered_at = place  # it did (a relocalisation the filter accepted)
     agent._leave(place, branch_north, None)
     guide = agent.pilot._guide
     assert guide is not None
@@ -492,3 +496,92 @@ def test_leaving_a_place_found_off_its_middle_goes_through_the_middle() -> None:
     _put_estimate(agent, 1.0, 0.5)  # near the middle
     agent._leave(place, branch_north, None)
     assert agent.pilot._guide is None
+
+
+def test_the_place_expected_is_searched_for_when_its_survey_does_not_register_near_it() -> None:
+    """Seed 104: the junction expected, reached 5 m off its middle with the estimate
+    5 m wrong across the tunnel, did not register from the estimate; the vehicle went
+    on as if it were where the estimate had it and followed the wrong tunnel 320 m. The
+    place expected (7 m from where the map has it, within the 8 m of the same place)
+    is now searched for over the uncertainty, and the estimate is corrected."""
+    from autonomy.agent import SAME_PLACE_M, Traversal
+    from autonomy.pilot import Arrival
+    from navigation.models import X, Y
+
+    agent = agent_at_start()
+    walls = _dead_end_walls()
+    start = agent.map.add_place(
+        "junction", np.array([-60.0, 7.0, -5.0]), np.diag([0.5, 0.5, 1e-3]), 0, [0.0, np.pi]
+    )
+    place = _surveyed_place(agent, walls, kind="dead_end")
+    edge = agent.map.connect(start, 0, place, 0, np.array([[-60.0, 7.0], [0.0, 0.0]]), [])
+    truth = np.array([-2.0, 0.0])
+    estimate = np.array([-2.0, 7.0, 0.0])  # 7 m across the tunnel
+    assert np.hypot(*(estimate[:2] - 0.0)) < SAME_PLACE_M
+    nav = agent.navigator.nav
+    P = nav._kf.P.copy()
+    P[X, X], P[Y, Y] = 0.6**2, 2.34**2
+    nav._kf.P = P
+    _put_estimate(agent, float(estimate[0]), float(estimate[1]))
+    arrival = Arrival(
+        kind="dead_end",
+        stamp_ns=20_000_000,
+        xyz=np.array([estimate[0], estimate[1], -5.0]),
+        covariance_xy_yaw=np.diag([0.36, 2.34**2, 1e-4]),
+        headings_rad=[np.pi],
+        arrived_heading_rad=np.pi,
+        scan_points=walls - truth,
+        scan_pose=estimate,
+        path_xy=np.array([[-60.0, 7.0], [-2.0, 7.0]]),
+    )
+    assert agent._relocalise_at(place, arrival) is None  # not from the estimate
+    _put_estimate(agent, float(estimate[0]), float(estimate[1]))
+    agent.traversal = Traversal(start, 0, edge, place)
+    assert agent._arrive(arrival) == place
+    x = agent.navigator.nav.x.reshape(-1)
+    assert x[Y] == pytest.approx(truth[1], abs=0.5)  # moved the 7 m across
+    assert "place_found" in [e.kind for e in agent.events]
+
+
+def test_a_dead_end_far_beyond_a_known_tunnels_length_is_not_pushed_past() -> None:
+    """A dead end on a known 58 m tunnel, 30 m in, is rubble to push past; 320 m in
+    (seed 104: the vehicle had left by the wrong mouth and followed another tunnel)
+    the vehicle is not on that tunnel, and the dead end goes on the map."""
+    from autonomy.agent import Traversal
+    from autonomy.pilot import Arrival, _Leg
+
+    def arrive_after(driven_m: float) -> tuple[Agent, int]:
+        agent = agent_at_start()
+        a = agent.map.add_place(
+            "junction", np.array([0.0, 0.0, -5.0]), np.diag([0.1, 0.1, 1e-3]), 0, [0.0, np.pi]
+        )
+        b = agent.map.add_place(
+            "junction", np.array([58.0, 0.0, -5.0]), np.diag([0.1, 0.1, 1e-3]), 0, [np.pi, 0.0]
+        )
+        path = np.column_stack([np.linspace(0.0, 58.0, 30), np.zeros(30)])
+        edge = agent.map.connect(a, 0, b, 0, path, [])
+        agent.traversal = Traversal(a, 0, edge, b)
+        agent.pilot.take(0.0, np.array([0.0, 0.0]))
+        agent.pilot._leg = _Leg(np.zeros(2), [np.zeros(2)], travelled_m=driven_m)
+        arrival = Arrival(
+            kind="dead_end",
+            stamp_ns=20_000_000,
+            xyz=np.array([30.0, 0.0, -5.0]),
+            covariance_xy_yaw=np.diag([0.1, 0.1, 1e-4]),
+            headings_rad=[np.pi],
+            arrived_heading_rad=np.pi,
+            scan_points=_dead_end_walls(),
+            scan_pose=np.array([30.0, 0.0, 0.0]),
+            path_xy=path[:16],
+        )
+        return agent, agent._arrive(arrival)
+
+    agent, at = arrive_after(30.0)
+    assert at == -1  # still on the tunnel
+    assert agent.events[-1].kind == "push_on"
+    agent, at = arrive_after(320.0)
+    assert at >= 0
+    kinds = [e.kind for e in agent.events]
+    assert "off_tunnel" in kinds
+    assert "push_on" not in kinds
+    assert agent.map.nodes[at].kind == "dead_end"
