@@ -495,7 +495,7 @@ class Agent:
         # position only: yaw is left to the filter
         R = np.diag([SLIDE_FIX_SIGMA_M**2, SLIDE_FIX_SIGMA_M**2, 1e4])
         anchor = self._edge_anchor(tunnel, node)
-        outcome = nav.update_pose([float(target[0]), float(target[1]), p.yaw], R, anchor=anchor)
+        outcome = self._update_pose([float(target[0]), float(target[1]), p.yaw], R, anchor=anchor)
         self._record_fix(image.stamp_ns, outcome, f"landmark {lm} (KL {dist:.2f})", landmark=lm)
 
     def _along_mismatch_m(
@@ -589,6 +589,18 @@ class Agent:
             nav.inflate_anchor(anchor, (v * np.abs(w)) @ v.T)
         self._anchors[edge_id] = (anchor, cov)
         return anchor
+
+    def _update_pose(self, z: Any, R: FloatArray, anchor: int | None = None) -> object:
+        """A pose fix to the filter; when it is taken, the sonar picture's returns move
+        with the estimate (:meth:`LocalSonarMap.move`). Returns the filter's outcome."""
+        nav = self.navigator.nav
+        x = nav.x.reshape(-1)
+        before = (float(x[X]), float(x[Y]), float(x[YAW]))
+        outcome = nav.update_pose(z, R, anchor=anchor)
+        if outcome == "accepted":
+            x = nav.x.reshape(-1)
+            self.sonar.move(before, (float(x[X]), float(x[Y]), float(x[YAW])))
+        return outcome
 
     # -- the control tick ----------------------------------------------------------
 
@@ -1222,7 +1234,7 @@ class Agent:
         correction = z - arrival.scan_pose
         correction[2] = wrap(float(correction[2]))
         R = self._fix_covariance(n.covariance_xy_yaw, reg.covariance)
-        outcome = self.navigator.nav.update_pose(z, R)
+        outcome = self._update_pose(z, R)
         if outcome == "accepted":
             self._registered_at = old
         closure = LoopClosure(
@@ -1272,9 +1284,7 @@ class Agent:
             return None
         assert n.scan_pose is not None
         z = compose(n.scan_pose, reg.pose)
-        outcome = self.navigator.nav.update_pose(
-            z, self._fix_covariance(n.covariance_xy_yaw, reg.covariance)
-        )
+        outcome = self._update_pose(z, self._fix_covariance(n.covariance_xy_yaw, reg.covariance))
         if outcome == "accepted":
             self._registered_at = node
         self._record_fix(arrival.stamp_ns, outcome, f"at place {node}", node=node)

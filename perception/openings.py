@@ -92,6 +92,24 @@ class LocalSonarMap:
     def clear(self) -> None:
         self._points.clear()
 
+    def move(self, before: tuple[float, float, float], after: tuple[float, float, float]) -> None:
+        """The estimate of the vehicle's pose jumped from ``before`` to ``after`` (a pose
+        fix): the stored returns were placed with the old estimate, so they move with
+        the vehicle, rigidly, to where the new estimate puts them. Left where they
+        were, the walls of the last few seconds stand metres off the real ones: after a
+        4 m fix at a junction the way out read as blocked, and the vehicle surveyed the
+        junction again where it stood (seed 110)."""
+        if not self._points:
+            return
+        dyaw = after[2] - before[2]
+        c, s = math.cos(dyaw), math.sin(dyaw)
+        bx, by, ax, ay = before[0], before[1], after[0], after[1]
+        moved: deque[tuple[int, float, float]] = deque()
+        for stamp, x, y in self._points:
+            dx, dy = x - bx, y - by
+            moved.append((stamp, ax + c * dx - s * dy, ay + s * dx + c * dy))
+        self._points = moved
+
     def __len__(self) -> int:
         return len(self._points)
 

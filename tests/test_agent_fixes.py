@@ -8,6 +8,7 @@ vehicle where it is from the image's middle, not at the landmark.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -585,3 +586,31 @@ def test_a_dead_end_far_beyond_a_known_tunnels_length_is_not_pushed_past() -> No
     assert "off_tunnel" in kinds
     assert "push_on" not in kinds
     assert agent.map.nodes[at].kind == "dead_end"
+
+
+def test_a_pose_fix_the_filter_takes_moves_the_sonar_picture_with_it() -> None:
+    """The picture's returns stand where they stood relative to the vehicle after a
+    pose fix moved the estimate 4 m; a fix the filter refuses moves nothing."""
+    from hil.messages import HorizontalSonarBeam
+    from navigation.models import YAW, X, Y
+
+    agent = agent_at_start()
+    for k in range(40):
+        agent.sonar.add_beam(
+            HorizontalSonarBeam(20_000_000 + k, -math.pi + 0.15 * k, 3.0, 1.0, 20.0),
+            (3.0, -2.0, 0.0),
+        )
+    x = agent.navigator.nav.x.reshape(-1)
+    pose = (float(x[X]), float(x[Y]), float(x[YAW]))
+    seen = agent.sonar.points_body(pose, isolated_m=None)
+    _add_xy_variance(agent.navigator.nav, 9.0)
+    z = [pose[0] - 4.0, pose[1], pose[2]]
+    assert agent._update_pose(z, np.diag([0.01, 0.01, 1e-4])) == "accepted"
+    x = agent.navigator.nav.x.reshape(-1)
+    moved = (float(x[X]), float(x[Y]), float(x[YAW]))
+    assert moved[0] == pytest.approx(pose[0] - 4.0, abs=0.2)
+    np.testing.assert_allclose(agent.sonar.points_body(moved, isolated_m=None), seen, atol=1e-9)
+    far = [moved[0] + 500.0, moved[1], moved[2]]
+    before = agent.sonar.points_world().copy()
+    assert agent._update_pose(far, np.diag([0.01, 0.01, 1e-4])) != "accepted"
+    np.testing.assert_array_equal(agent.sonar.points_world(), before)

@@ -102,6 +102,23 @@ def test_the_local_map_places_beams_in_the_world_and_forgets_old_ones() -> None:
     assert len(m) == 1  # the first two aged out by sim time
 
 
+def test_returns_move_with_the_estimate_when_a_fix_moves_it() -> None:
+    """Seed 110: a 4 m fix at a junction left the last seconds of walls 4 m off the
+    real ones; the way out read as blocked. Moved with the estimate, the walls stand
+    where they stood relative to the vehicle, and the stamps (their ageing) are kept."""
+    m = LocalSonarMap(window_s=10.0)
+    before = (1.0, 2.0, 0.3)
+    for k in range(12):
+        m.add_beam(beam(0.1 * k, 0.5 * k - 3.0, 4.0 + 0.1 * k), before)
+    seen = m.points_body(before, isolated_m=None)
+    after = (-2.5, 6.0, 0.3 + math.radians(20.0))
+    m.move(before, after)
+    np.testing.assert_allclose(m.points_body(after, isolated_m=None), seen, atol=1e-12)
+    assert len(m) == 12
+    m.add_beam(beam(10.25, 0.0, 5.0), after)
+    assert len(m) == 10  # the first two still age out at their own stamps
+
+
 def test_an_isolated_return_is_left_out_of_the_picture() -> None:
     m = LocalSonarMap(window_s=10.0)
     for k in range(20):
