@@ -913,17 +913,21 @@ class Agent:
         return self._mahalanobis2_xy(z[:2], n.covariance_xy_yaw, 0.0, arrival.scan_pose[:2])
 
     def _is_room(self, arrival: Arrival, trav: Traversal) -> bool:
-        """A dead end found a short way (:data:`ROOM_SPUR_M`) along a new tunnel from a
-        junction, in a space wide across the way in (:data:`ROOM_WIDTH_M`, from its
-        survey): a room off the tunnel the junction is on (a stope beside a drift, an
-        alcove), whose mouth was taken for a junction. A tunnel's end is as wide as the
-        tunnel (a mine's heading is 3.5-5.5 m)."""
+        """A dead end found a short way (:data:`ROOM_SPUR_M`, along the way in or
+        straight) from a junction along a new tunnel, in a space wide across the way in
+        (:data:`ROOM_WIDTH_M`, from its survey): a room off the tunnel the junction is on
+        (a stope beside a drift, an alcove), whose mouth was taken for a junction. A
+        tunnel's end is as wide as the tunnel (a mine's heading is 3.5-5.5 m)."""
         start = self.map.nodes.get(trav.from_node)
         if arrival.kind != "dead_end" or trav.edge is not None or start is None:
             return False
         if start.kind != "junction" or len(arrival.path_xy) < 2:
             return False
-        length = float(np.sum(np.linalg.norm(np.diff(arrival.path_xy, axis=0), axis=1)))
+        # how far from the junction: in a room the way in wanders (round a pillar,
+        # along its walls), so the straight distance when that is the shorter; a
+        # stope's dead end 4 m from its mouth was reached along 12.4 m (seed 116)
+        driven = float(np.sum(np.linalg.norm(np.diff(arrival.path_xy, axis=0), axis=1)))
+        length = min(driven, float(np.linalg.norm(arrival.xyz[:2] - start.xyz[:2])))
         if length > ROOM_SPUR_M:
             return False
         pts = np.asarray(arrival.scan_points, dtype=np.float64)

@@ -424,6 +424,11 @@ def test_a_short_wide_dead_end_off_a_junction_is_a_room() -> None:
     assert agent._is_room(_room_arrival(width=12.0, length=7.0), trav)  # a stope
     assert not agent._is_room(_room_arrival(width=4.5, length=7.0), trav)  # a short heading
     assert not agent._is_room(_room_arrival(width=12.0, length=20.0), trav)  # far along
+    # seed 116: reached along a way in that wandered round the room, 7 m from the mouth
+    wandered = _room_arrival(width=12.0, length=7.0)
+    wandered.path_xy = np.array([[0.0, 0.0], [5.0, 3.0], [5.0, 9.0], [0.0, 7.0]])
+    assert float(np.sum(np.linalg.norm(np.diff(wandered.path_xy, axis=0), axis=1))) > 12.0
+    assert agent._is_room(wandered, trav)
     assert not agent._is_room(_room_arrival(width=12.0, length=7.0), Traversal(j, 2, 5, j))
     agent.traversal = Traversal(j, 2, None, None)
     d = agent._new_place(_room_arrival(width=12.0, length=7.0), agent.traversal)
