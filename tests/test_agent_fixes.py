@@ -419,30 +419,21 @@ def test_a_retrace_that_stops_short_of_the_tether_starts_again_from_there() -> N
     assert kinds[-1] == "retrace_failed"
 
 
-def test_the_tether_found_at_the_end_of_a_tunnel_taken_for_new_is_the_tether() -> None:
-    """Seed 114: the vehicle came to the tether along a tunnel it had taken for a new
-    one, with the estimate 17 m off; the tether's dead end went on the map as another
-    place. Searched for over the estimate's uncertainty (as docking searches), the
-    survey registers onto the tether's and the loop closes on the tether, with the
-    true correction."""
-    from autonomy.agent import Traversal
+def _arrival_across_the_tunnel(agent: Agent, walls: np.ndarray) -> Any:
+    """A dead end's survey from 2 m short of the place at the origin (``walls``), with
+    the estimate 7 m across the tunnel and 2.3 m of sigma across, set in the filter:
+    coming along a tunnel from a junction at (-60, 7)."""
     from autonomy.pilot import Arrival
     from navigation.models import X, Y
 
-    agent = agent_at_start()
-    walls = _dead_end_walls()
-    tether = _surveyed_place(agent, walls)
-    start = agent.map.add_place(
-        "junction", np.array([-60.0, 7.0, -5.0]), np.diag([0.5, 0.5, 1e-3]), 0, [0.0, np.pi]
-    )
     truth = np.array([-2.0, 0.0])
-    estimate = np.array([-2.0, 7.0, 0.0])  # 7 m across the tunnel
+    estimate = np.array([-2.0, 7.0, 0.0])
     nav = agent.navigator.nav
     P = nav._kf.P.copy()
     P[X, X], P[Y, Y] = 0.6**2, 2.34**2
     nav._kf.P = P
     _put_estimate(agent, float(estimate[0]), float(estimate[1]))
-    seen = Arrival(
+    return Arrival(
         kind="dead_end",
         stamp_ns=20_000_000,
         xyz=np.array([estimate[0], estimate[1], -5.0]),
@@ -453,6 +444,23 @@ def test_the_tether_found_at_the_end_of_a_tunnel_taken_for_new_is_the_tether() -
         scan_pose=estimate,
         path_xy=np.array([[-60.0, 7.0], [-2.0, 7.0]]),
     )
+
+
+def test_the_tether_found_at_the_end_of_a_tunnel_taken_for_new_is_the_tether() -> None:
+    """Seed 114: the vehicle came to the tether along a tunnel it had taken for a new
+    one, with the estimate 17 m off; the tether's dead end went on the map as another
+    place. Searched for over the estimate's uncertainty (as docking searches), the
+    survey registers onto the tether's and the loop closes on the tether, with the
+    true correction."""
+    from autonomy.agent import Traversal
+
+    agent = agent_at_start()
+    walls = _dead_end_walls()
+    tether = _surveyed_place(agent, walls)
+    start = agent.map.add_place(
+        "junction", np.array([-60.0, 7.0, -5.0]), np.diag([0.5, 0.5, 1e-3]), 0, [0.0, np.pi]
+    )
+    seen = _arrival_across_the_tunnel(agent, walls)
     agent.traversal = Traversal(start, 0, None, None)
     at = agent._new_place(seen, agent.traversal)
     assert at == tether
@@ -506,8 +514,7 @@ def test_the_place_expected_is_searched_for_when_its_survey_does_not_register_ne
     place expected (7 m from where the map has it, within the 8 m of the same place)
     is now searched for over the uncertainty, and the estimate is corrected."""
     from autonomy.agent import SAME_PLACE_M, Traversal
-    from autonomy.pilot import Arrival
-    from navigation.models import X, Y
+    from navigation.models import Y
 
     agent = agent_at_start()
     walls = _dead_end_walls()
@@ -516,31 +523,13 @@ def test_the_place_expected_is_searched_for_when_its_survey_does_not_register_ne
     )
     place = _surveyed_place(agent, walls, kind="dead_end")
     edge = agent.map.connect(start, 0, place, 0, np.array([[-60.0, 7.0], [0.0, 0.0]]), [])
-    truth = np.array([-2.0, 0.0])
-    estimate = np.array([-2.0, 7.0, 0.0])  # 7 m across the tunnel
-    assert np.hypot(*(estimate[:2] - 0.0)) < SAME_PLACE_M
-    nav = agent.navigator.nav
-    P = nav._kf.P.copy()
-    P[X, X], P[Y, Y] = 0.6**2, 2.34**2
-    nav._kf.P = P
-    _put_estimate(agent, float(estimate[0]), float(estimate[1]))
-    arrival = Arrival(
-        kind="dead_end",
-        stamp_ns=20_000_000,
-        xyz=np.array([estimate[0], estimate[1], -5.0]),
-        covariance_xy_yaw=np.diag([0.36, 2.34**2, 1e-4]),
-        headings_rad=[np.pi],
-        arrived_heading_rad=np.pi,
-        scan_points=walls - truth,
-        scan_pose=estimate,
-        path_xy=np.array([[-60.0, 7.0], [-2.0, 7.0]]),
-    )
+    arrival = _arrival_across_the_tunnel(agent, walls)
+    assert np.hypot(*arrival.xyz[:2]) < SAME_PLACE_M
     assert agent._relocalise_at(place, arrival) is None  # not from the estimate
-    _put_estimate(agent, float(estimate[0]), float(estimate[1]))
     agent.traversal = Traversal(start, 0, edge, place)
     assert agent._arrive(arrival) == place
     x = agent.navigator.nav.x.reshape(-1)
-    assert x[Y] == pytest.approx(truth[1], abs=0.5)  # moved the 7 m across
+    assert x[Y] == pytest.approx(0.0, abs=0.5)  # moved the 7 m across, onto the truth
     assert "place_found" in [e.kind for e in agent.events]
 
 
