@@ -848,36 +848,36 @@ class Agent:
                     f"expected a {expected_kind} at place {node}, found a {arrival.kind}"
                     + (" that is not it" if not_it else ""),
                 )
-                if trav.edge is not None:
-                    edge = self.map.edges.get(trav.edge)
-                    if edge is not None:
-                        edge.failures += 1
-                        if edge.failures >= 3:
-                            edge.blocked = True  # routes avoid it from now on
-                            self.log(
-                                arrival.stamp_ns, "edge_blocked", f"tunnel {edge.id} not passable"
-                            )
-                        elif arrival.kind == "dead_end" and self._beyond_tunnel(trav, edge):
-                            self.log(
-                                arrival.stamp_ns,
-                                "off_tunnel",
-                                f"a dead end {self._driven_m(trav):.0f} m along tunnel {edge.id}"
-                                f" of {edge.length_m:.0f} m: not on it",
-                            )
-                        elif arrival.kind == "dead_end":
-                            # A dead end in a tunnel already followed is the sonar's
-                            # mistake (rubble, a stall), not the tunnel's: push on along
-                            # it, still expecting the place at its end.
-                            pos, _ = self._pose_now()
-                            self._squeeze_from = pos[:2].copy()
-                            trav.pushed_m += self.pilot.travelled_m
-                            on = wrap(arrival.arrived_heading_rad + math.pi)
-                            guide = self._guide(edge.id, trav.from_node, on, pos[:2])
-                            self.pilot.take(on, pos[:2], quiet_m=3.0, guide=guide)
-                            self.log(
-                                arrival.stamp_ns, "push_on", f"pushing on along tunnel {edge.id}"
-                            )
-                            return -1
+                edge = None if trav.edge is None else self.map.edges.get(trav.edge)
+                if (
+                    edge is not None
+                    and arrival.kind == "dead_end"
+                    and self._beyond_tunnel(trav, edge)
+                ):
+                    # not on that tunnel: nothing to hold against it
+                    self.log(
+                        arrival.stamp_ns,
+                        "off_tunnel",
+                        f"a dead end {self._driven_m(trav):.0f} m along tunnel {edge.id}"
+                        f" of {edge.length_m:.0f} m: not on it",
+                    )
+                elif edge is not None:
+                    edge.failures += 1
+                    if edge.failures >= 3:
+                        edge.blocked = True  # routes avoid it from now on
+                        self.log(arrival.stamp_ns, "edge_blocked", f"tunnel {edge.id} not passable")
+                    elif arrival.kind == "dead_end":
+                        # A dead end in a tunnel already followed is the sonar's
+                        # mistake (rubble, a stall), not the tunnel's: push on along
+                        # it, still expecting the place at its end.
+                        pos, _ = self._pose_now()
+                        self._squeeze_from = pos[:2].copy()
+                        trav.pushed_m += self.pilot.travelled_m
+                        on = wrap(arrival.arrived_heading_rad + math.pi)
+                        guide = self._guide(edge.id, trav.from_node, on, pos[:2])
+                        self.pilot.take(on, pos[:2], quiet_m=3.0, guide=guide)
+                        self.log(arrival.stamp_ns, "push_on", f"pushing on along tunnel {edge.id}")
+                        return -1
                 if trav.from_branch is None:
                     trav.from_branch = self.map.ensure_branch(
                         trav.from_node, _start_heading(arrival.path_xy)

@@ -575,6 +575,8 @@ def test_a_dead_end_far_beyond_a_known_tunnels_length_is_not_pushed_past() -> No
     assert "off_tunnel" in kinds
     assert "push_on" not in kinds
     assert agent.map.nodes[at].kind == "dead_end"
+    tunnel = next(iter(agent.map.edges.values()))
+    assert tunnel.failures == 0  # not on it: nothing held against it
 
 
 def test_a_pose_fix_the_filter_takes_moves_the_sonar_picture_with_it() -> None:
