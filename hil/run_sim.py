@@ -55,8 +55,22 @@ class SimulationSummary:
 
 
 def run_metadata(
-    world: GridWorld, config: SimulatorConfig, seed: int, route: Route | None
+    world: GridWorld,
+    config: SimulatorConfig,
+    seed: int,
+    route: Route | None,
+    sim: Simulator | None = None,
 ) -> dict[str, dict[str, str]]:
+    """The log's metadata records; with ``sim``, also what it simulated (the true
+    vehicle and the water's current: ground truth, as ``minefish run`` records them)."""
+    truth = (
+        {
+            "minefish.vehicle_truth": {"json": sim.true_vehicle.model_dump_json()},
+            "minefish.current": sim.current.metadata(),
+        }
+        if sim is not None
+        else {}
+    )
     return {
         "minefish.run": {
             "version": __version__,
@@ -67,6 +81,7 @@ def run_metadata(
         },
         "minefish.world_spec": {"json": json.dumps(world.spec, sort_keys=True)},
         "minefish.simulator_config": {"json": config.model_dump_json()},
+        **truth,
     }
 
 
@@ -120,7 +135,7 @@ def simulate(
     done_m = 0
     progress.start(f"simulate {world.name}", max(1, int(plan.length_m)))
     try:
-        with McapRecorder(out, metadata=run_metadata(world, cfg, seed, plan)) as rec:
+        with McapRecorder(out, metadata=run_metadata(world, cfg, seed, plan, sim)) as rec:
             write_world_scene(rec, world)
             rec.write_log(0, 2, f"start at the tether; route {plan.length_m:.0f} m", "simulate")
             best_m, best_s = 0.0, 0.0

@@ -24,6 +24,7 @@ from hil.world.current import CurrentField, CurrentSpec, world_current_spec
 from minefish.vehicle.clock import SimClock
 from minefish.vehicle.messages import (
     CollisionEvent,
+    CurrentTruth,
     GroundTruth,
     ImuSample,
     Message,
@@ -141,6 +142,13 @@ class Simulator:
         span = Span.of(self._last, chunk)
         out: list[Message] = []
         self.ground_truth.sample(span, out)
+        if not self.current.is_still and out:
+            # the water's velocity where and when each ground-truth sample has the vehicle
+            truth = [m for m in out if isinstance(m, GroundTruth)]
+            flows = [
+                self.current.velocity_world([m.position_world], m.stamp_ns * 1e-9)[0] for m in truth
+            ]
+            out.extend(CurrentTruth(m.stamp_ns, f) for m, f in zip(truth, flows, strict=True))
         self.imu.sample(span, out)
         self.pressure.sample(span, out)
         self.tilt.sample(span, out)
@@ -152,7 +160,10 @@ class Simulator:
         out.sort(key=lambda m: m.stamp_ns)  # stable: same-time order is fixed above
         # at the drivers' precision; the IMU already reports so (one pass for all of its
         # samples, see reported_imu_blocks), and the ground truth is exact
-        out = [m if isinstance(m, GroundTruth | ImuSample) else as_reported(m) for m in out]
+        out = [
+            m if isinstance(m, GroundTruth | CurrentTruth | ImuSample) else as_reported(m)
+            for m in out
+        ]
         end_ns = span.end_ns
         held = self._held_messages
         if held or (out and out[-1].stamp_ns > end_ns):

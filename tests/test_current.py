@@ -335,3 +335,57 @@ def test_the_current_is_set_in_the_mission_world_and_recorded_in_the_log(tmp_pat
     assert CurrentSpec.model_validate_json(meta["minefish.current"]["json"]) == spec
     assert '"current"' in meta["minefish.world_spec"]["json"]
     assert '"turbulence_mps": 0.01' in meta["minefish.current"]["field_json"]
+
+
+def test_a_mission_current_replaces_the_worlds_and_the_truth_records_it(tmp_path: Path) -> None:
+    from hil.log.mcap_log import read_messages, read_metadata
+    from minefish.apps.mission import load_mission
+    from minefish.apps.run import run_mission
+    from minefish.vehicle.messages import CurrentTruth
+
+    text = (MISSIONS / "short_loop.yaml").read_text()
+    anchor = "  rubble_per_100m: 0\n"
+    world_current = anchor + "  current: {uniform_mps: [0.5, 0.0, 0.0]}\n"
+    mission = tmp_path / "m.yaml"
+    mission.write_text(
+        text.replace(anchor, world_current) + "current:\n  uniform_mps: [0.0, 0.04, 0.0]\n"
+    )
+    loaded = load_mission(mission)
+    spec = CurrentSpec(uniform_mps=(0.0, 0.04, 0.0))
+    assert loaded.world_spec.current == spec  # type: ignore[attr-defined]
+    assert not hasattr(loaded.mission.stack_plan(), "current")  # the stack is not told
+    m = loaded.mission
+    short = m.model_copy(update={"limits": m.limits.model_copy(update={"duration_s": 2.0})})
+    run_mission(dataclasses.replace(loaded, mission=short), tmp_path / "run")
+    log = tmp_path / "run" / "log.mcap"
+    assert CurrentSpec.model_validate_json(read_metadata(log)["minefish.current"]["json"]) == spec
+    truth = list(read_messages(log, topics=[GroundTruth.topic]))
+    flows = list(read_messages(log, topics=[CurrentTruth.topic]))
+    assert len(flows) == len(truth) > 50  # one per ground-truth sample
+    assert [f.stamp_ns for f in flows] == [t.stamp_ns for t in truth]
+    np.testing.assert_allclose(
+        np.array([f.velocity_world for f in flows]), [[0.0, 0.04, 0.0]] * len(flows)
+    )
+
+    # a bad current in the mission names the field
+    mission.write_text(text + "current:\n  uniform_mps: [9.0, 0.0, 0.0]\n")
+    with pytest.raises(Exception, match="current"):
+        load_mission(mission)
+
+
+def test_still_water_records_no_current_channel(tmp_path: Path) -> None:
+    from hil.log.mcap_log import read_messages
+    from hil.run_sim import simulate
+    from minefish.vehicle.messages import CurrentTruth
+
+    log = tmp_path / "still.mcap"
+    simulate(straight_tunnel(30.0), log, seed=1, max_sim_time_s=3.0)
+    assert not list(read_messages(log, topics=[CurrentTruth.topic]))
+    moving = tmp_path / "moving.mcap"
+    simulate(
+        _with_current(straight_tunnel(30.0), uniform_mps=(0.02, 0, 0)),
+        moving,
+        seed=1,
+        max_sim_time_s=3.0,
+    )
+    assert list(read_messages(moving, topics=[CurrentTruth.topic]))

@@ -59,6 +59,7 @@ from autonomy.plan import (
     _Model,
 )
 from hil.simulator import SimulatorConfig
+from hil.world.current import CurrentSpec
 from hil.world.spec import REGISTRY, parse_world_spec
 from minefish.core.yamlio import read_yaml, validation_error
 from minefish.vehicle.description import VehicleDescription
@@ -166,6 +167,13 @@ class Mission(MissionPlan):
     seed: int = Field(0, ge=0, description="the run's seed; --seed overrides it")
     world: WorldRef | SerializeAsAny[BaseModel]
     simulator: SimulatorRef | SimulatorConfig = SimulatorConfig()
+    current: CurrentSpec | None = Field(
+        None,
+        description=(
+            "the water's current for this run (hil.world.current), in place of the one "
+            "the world spec sets; the world's own (still water by default) if not given"
+        ),
+    )
     logging: LoggingSettings = LoggingSettings()
 
     def stack_plan(self) -> MissionPlan:
@@ -336,6 +344,11 @@ def load_mission(path: str | Path) -> LoadedMission:
         world_spec = mission.world
         world_base_dir = here
         _check_data_file(world_spec, world_base_dir, src, node, ("world",))
+
+    if mission.current is not None:
+        # the mission's current replaces the world's, so the world (and every log's
+        # world spec) says what water the run had (every world kind takes current:)
+        world_spec = world_spec.model_copy(update={"current": mission.current})
 
     simulator_file: Path | None = None
     if isinstance(mission.simulator, SimulatorRef):

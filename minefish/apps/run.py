@@ -54,7 +54,13 @@ from minefish.apps.scoring import (
 from minefish.core.progress import NULL_PROGRESS, ProgressSink
 from minefish.vehicle.description import VEHICLE_DESCRIPTION_METADATA
 from minefish.vehicle.link import VehicleLink
-from minefish.vehicle.messages import GroundTruth, HorizontalSonarBeam, Message, RadialSonarScan
+from minefish.vehicle.messages import (
+    CurrentTruth,
+    GroundTruth,
+    HorizontalSonarBeam,
+    Message,
+    RadialSonarScan,
+)
 from minefish.vehicle.poses import euler_from_q_wxyz
 from navigation.models import YAW, X, Y, Z
 from navigation.topological_map import TopologicalMap
@@ -241,7 +247,7 @@ def run_mission(
             for msg in messages:
                 if isinstance(msg, GroundTruth):
                     truth.add(msg)
-                else:
+                elif not isinstance(msg, CurrentTruth):  # the truth is never the stack's
                     agent.handle(msg)
                 if rec is not None and _wanted(msg, m.logging.sonar, m.logging.ground_truth):
                     rec.write(msg)
@@ -345,7 +351,7 @@ def run_mission(
 def _wanted(msg: Message, sonar: bool, ground_truth: bool) -> bool:
     if not sonar and isinstance(msg, HorizontalSonarBeam | RadialSonarScan):
         return False
-    return ground_truth or not isinstance(msg, GroundTruth)
+    return ground_truth or not isinstance(msg, GroundTruth | CurrentTruth)
 
 
 def _metadata(

@@ -103,6 +103,18 @@ class GroundTruth:
 
 
 @dataclass(frozen=True)
+class CurrentTruth:
+    """The true water current at the vehicle (evaluation and logging only), recorded at
+    the ground truth's stamps while the water moves (nothing is recorded in still
+    water). MAVLink's HIL messages have no field for it: only a simulator in the same
+    process records it."""
+
+    topic: ClassVar[str] = "/ground_truth/current"
+    stamp_ns: int
+    velocity_world: FloatArray
+
+
+@dataclass(frozen=True)
 class ThrusterCommand:
     """Normalised thruster demands, each in -1..1 (surge, sway, heave, yaw)."""
 
@@ -142,6 +154,7 @@ Message = (
     | HorizontalSonarBeam
     | RadialSonarScan
     | GroundTruth
+    | CurrentTruth
     | ThrusterCommand
     | CollisionEvent
     | SensorFault
@@ -157,6 +170,7 @@ MESSAGE_TYPES: tuple[type, ...] = (
     ThrusterCommand,
     CollisionEvent,
     SensorFault,
+    CurrentTruth,
 )
 
 

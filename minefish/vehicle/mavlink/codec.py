@@ -73,6 +73,7 @@ from minefish.vehicle.mavlink.frames import (
 )
 from minefish.vehicle.messages import (
     CollisionEvent,
+    CurrentTruth,
     DepthSample,
     GroundTruth,
     HorizontalSonarBeam,
@@ -347,6 +348,8 @@ class Encoder:
                 out.append(encode_collision(self.mav, msg))
             elif isinstance(msg, SensorFault):
                 out.append(encode_fault(self.mav, msg))
+            elif isinstance(msg, CurrentTruth):
+                continue  # no HIL message carries the water's current: not on the wire
             else:
                 raise MavlinkError(f"the vehicle does not send {type(msg).__name__}")
         out.extend(encode_hsonar(self.mav, beams))
