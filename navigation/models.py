@@ -4,7 +4,7 @@ Nothing here keeps state: every function maps arrays to arrays, and each model h
 its analytic Jacobian next to it (the tests check them all against central finite
 differences).
 
-State layout (the *core* state, ``N_STATE`` = 9 entries; the filter appends cloned
+State layout (the *core* state, ``N_STATE`` = 10 entries; the filter appends cloned
 planar poses after it):
 
 ====  =====  ==========================================================  =====
@@ -19,7 +19,18 @@ index name   meaning                                                     unit
 6     W      heave velocity, up                                          m/s
 7     R      yaw rate (rate of change of YAW) over the last step         rad/s
 8     BG     bias of the body-z gyro                                     rad/s
+9     KU     surge thrust gain error: true thrust / nominal thrust - 1  1
 ====  =====  ==========================================================  =====
+
+Thrust gain. A vehicle's drag is known from its data sheet to +-30 % and its thrust to
++-10-15 %; at cruise the speed the thrusters give goes as the square root of thrust over
+drag, so a thruster model with the nominal figures is off by 10-20 % in speed, always in
+the same direction. Without a velocity sensor that error is a scale error of the whole
+trajectory along the tunnel. KU is that error as a gain on the nominal surge thrust
+(``(1 + KU) * max_thrust * demand``), a slowly walking state the scan-matching
+registrations calibrate through the velocity they imply; its prior comes from the
+vehicle description's stated tolerances (:meth:`NominalDynamics.thrust_gain_sigma`).
+Sway and heave keep their nominal gains: sway demands are small, heave is measured.
 
 Conventions are those of :mod:`minefish.vehicle.messages`: world z up, body x forward, y left,
 z up (FLU).
@@ -63,11 +74,11 @@ from minefish.vehicle.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
-X, Y, Z, YAW, U, V, W, R, BG = range(9)
-N_STATE = 9
+X, Y, Z, YAW, U, V, W, R, BG, KU = range(10)
+N_STATE = 10
 POSE_INDICES = (X, Y, YAW)
 """The planar pose (x, y, yaw) a clone copies and a relative-pose measurement relates."""
-STATE_NAMES = ("x", "y", "z", "yaw", "u", "v", "w", "r", "b_g")
+STATE_NAMES = ("x", "y", "z", "yaw", "u", "v", "w", "r", "b_g", "k_u")
 
 
 class MotionInputs(NamedTuple):
@@ -153,6 +164,9 @@ class ProcessNoise:
       (discretised exactly); for the thruster model it is the model error.
     * ``position_noise_density``: m/sqrt(s), what the kinematics leave out (currents,
       the level-versus-body frame difference). Small.
+    * ``thrust_gain_walk``: random walk of KU, 1/sqrt(s): how fast the thrusters'
+      effective gain may change (battery sag, fouling, and the dead band's share of
+      the demand when the cruise demand changes).
 
     Gyro noise is taken as entering yaw one to one; the exact factor
     ``1 / cos(pitch)`` is within 2 % of one below 10 deg of pitch.
@@ -162,6 +176,7 @@ class ProcessNoise:
     gyro_bias_walk: float = 8.7e-6
     velocity_noise_density: tuple[float, float, float] = (0.1, 0.05, 0.05)
     position_noise_density: float = 0.005
+    thrust_gain_walk: float = 3.0e-4
 
 
 def euler_yaw_rate(inputs: MotionInputs, gyro_bias: float) -> tuple[float, float]:
@@ -236,6 +251,8 @@ def propagate(
     F[YAW, BG] = dt * drate_db
     F[R, BG] = drate_db
     F[BG, BG] = 1.0
+    F[KU, KU] = 1.0
+    out[KU] = float(x[KU])
 
     # velocity rows
     if params.velocity_model == "random_walk":
@@ -251,10 +268,13 @@ def propagate(
         )
         demand = (inputs.surge, inputs.sway, inputs.heave)
         extra = (0.0, 0.0, params.net_buoyancy_n)
+        gain = (1.0 + float(x[KU]), 1.0, 1.0)
         for k, (i, s) in enumerate(((U, u), (V, v), (W, w))):
-            force = tmax[k] * demand[k] + extra[k] - d1[k] * s - d2[k] * abs(s) * s
+            thrust = tmax[k] * demand[k]
+            force = gain[k] * thrust + extra[k] - d1[k] * s - d2[k] * abs(s) * s
             out[i] = s + dt * force / m[k]
             F[i, i] = 1.0 + dt * (-d1[k] - 2.0 * d2[k] * abs(s)) / m[k]
+        F[U, KU] = dt * tmax[0] * demand[0] / m[0]
     return out, F
 
 
@@ -284,6 +304,8 @@ def process_noise(dt: float, noise: ProcessNoise, params: MotionParams) -> Float
     Q[R, R] = g2 / dt
     Q[YAW, R] = Q[R, YAW] = g2
     Q[BG, BG] = noise.gyro_bias_walk**2 * dt
+    if params.velocity_model == "thruster":
+        Q[KU, KU] = noise.thrust_gain_walk**2 * dt
     for i, q in zip((U, V, W), noise.velocity_noise_density, strict=True):
         if params.velocity_model == "random_walk":
             tau = params.damping_time_s

@@ -622,7 +622,7 @@ def test_cloning_equals_the_batch_solution_on_a_linear_case() -> None:
         ),
         gates=GateConfig(depth=None, relative_pose=None),
     )
-    x0 = np.array([1.0, -2.0, -3.0, 0.0, 0.3, -0.1, 0.05, 0.0, 0.0])
+    x0 = np.array([1.0, -2.0, -3.0, 0.0, 0.3, -0.1, 0.05, 0.0, 0.0, 0.0])
     f = NavigationFilter(config, x0=x0, stamp_ns=0)
     k_a, k_b, dt = 50, 200, 0.01
     for k in range(1, k_a + 1):
@@ -778,7 +778,7 @@ def test_nees_of_the_estimate() -> None:
 
 def test_a_gyro_spike_is_held_out_and_counted() -> None:
     def run(spike: bool) -> tuple[NavigationFilter, list[Outcome]]:
-        nav = NavigationFilter(FilterConfig(), x0=np.zeros(9))
+        nav = NavigationFilter(FilterConfig(), x0=np.zeros(N_STATE))
         outcomes = []
         for k in range(200):
             gz = 0.05 + (5.0 if spike and k == 100 else 0.0)
@@ -924,3 +924,53 @@ def test_the_step_cost_benchmark_times_every_step_and_its_baseline() -> None:
         "filterpy_update_relative_pose_us",
     }
     assert all(math.isfinite(v) and v > 0 for v in costs.values())
+
+
+def test_the_thrust_gain_is_learnt_from_relative_poses_and_holds_the_speed() -> None:
+    # The true vehicle gives 15 % less surge thrust than its description says. Driven
+    # straight at a constant demand with a scan-matching-like relative pose every 6 s,
+    # the filter's KU settles near the true -0.15 and its speed on the truth's; with KU
+    # pinned to zero (no prior) the speed stays the nominal model's, 8 % too high.
+    from navigation.models import KU, propagate
+
+    nominal = NominalDynamics()
+    true_params = MotionParams.from_vehicle(
+        nominal.model_copy(update={"max_thrust": (34.0, 12.0, 12.0, 4.0)})
+    )
+    demand = ThrusterCommand(0, 0.45, 0.0, 0.0, 0.0)
+    dt = 0.01
+    truth = [np.zeros(N_STATE)]
+    for _ in range(12_000):  # 120 s
+        truth.append(propagate(truth[-1], MotionInputs(0, 0, 0, surge=0.45), dt, true_params)[0])
+    rng = np.random.default_rng(3)
+
+    def run(gain_sigma: float | None) -> NavigationFilter:
+        config = FilterConfig(
+            thruster_model=True,
+            initial=InitialUncertainty(thrust_gain=gain_sigma, velocity_mps=0.01),
+        )
+        f = NavigationFilter(config, x0=np.zeros(N_STATE), stamp_ns=0)
+        f.set_command(demand)
+        last: tuple[int, int] | None = None
+        for k in range(1, 12_001):
+            f.predict_imu(imu(k * 10 * MS))
+            if k % 600 == 0:
+                c = f.clone_pose()
+                if last is not None:
+                    a, ka = last
+                    z = relative_pose(truth[ka][[X, Y, YAW]], truth[k][[X, Y, YAW]])
+                    z[:2] += rng.normal(0.0, 0.01, 2)
+                    f.update_relative_pose(a, c, z, np.diag([1e-4, 1e-4, 1e-6]))
+                    f.drop_clone(a)
+                last = (c, k)
+        return f
+
+    # the prior: the description's thrust and drag tolerances (10 % and 30 %)
+    p0 = FilterConfig(thruster_model=True).initial_covariance()
+    assert p0[KU, KU] == pytest.approx(0.1**2 + 0.3**2)
+    learnt, pinned = run(None), run(0.0)
+    true_u = float(truth[-1][U])
+    assert learnt.x[KU] == pytest.approx(-0.15, abs=0.03)
+    assert learnt.x[U] == pytest.approx(true_u, rel=0.01)
+    assert pinned.x[KU] == 0.0
+    assert pinned.x[U] > 1.05 * true_u

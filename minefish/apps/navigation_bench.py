@@ -46,7 +46,7 @@ from minefish.vehicle.geometry import relative_pose
 from minefish.vehicle.messages import DepthSample, GroundTruth, HorizontalSonarBeam, ImuSample
 from navigation.ekf.config import FilterConfig
 from navigation.ekf.filter import NavigationFilter
-from navigation.models import relative_pose_linearised
+from navigation.models import N_STATE, relative_pose_linearised
 from navigation.scan_matching.assembly import ScanAssembler
 from navigation.scan_matching.local_map import LocalMap, register_to_map
 
@@ -80,7 +80,7 @@ def _median_us(fn: Any, n: int, before: Any = None) -> float:
 def ekf_step_costs(n: int = 2000) -> dict[str, float]:
     """Each update timed as a dive makes it: after an IMU step (a new state and a new
     event in the log), not over and over at one stamp."""
-    nav = NavigationFilter(FilterConfig(), x0=np.zeros(9))
+    nav = NavigationFilter(FilterConfig(), x0=np.zeros(N_STATE))
     stamp = [0]
 
     def imu() -> None:
@@ -120,7 +120,8 @@ def ekf_step_costs(n: int = 2000) -> dict[str, float]:
 def filterpy_update_costs(n: int = 2000) -> dict[str, float]:
     """The same-run baseline: filterpy's own ``ExtendedKalmanFilter.update`` (its
     textbook Joseph form on the full state, no gate, no late-measurement log) for a
-    depth on the 9-entry state and a relative pose on a state with two clones (15), the
+    depth on the core state (N_STATE entries) and a relative pose on a state with two
+    clones (N_STATE + 6), the
     sizes :func:`ekf_step_costs` times. Absolute microseconds vary with the machine;
     the ratio of the two does much less."""
     from filterpy.kalman import ExtendedKalmanFilter
@@ -134,11 +135,12 @@ def filterpy_update_costs(n: int = 2000) -> dict[str, float]:
         hx = np.zeros((H.shape[0], 1))
         return _median_us(lambda: kf.update(z, lambda _x: H, lambda _x: hx, R=R), n)
 
-    depth_us = timed(9, depth_jacobian(), np.array([[1e-4]]))
-    H_rel = np.zeros((3, 15))
+    n = N_STATE
+    depth_us = timed(n, depth_jacobian(), np.array([[1e-4]]))
+    H_rel = np.zeros((3, n + 6))
     Ja, Jb = relative_pose_jacobians(np.zeros(3), np.array([1.0, 0.2, 0.1]))
-    H_rel[:, 9:12], H_rel[:, 12:15] = Ja, Jb
-    rel_us = timed(15, H_rel, np.diag([0.01, 0.01, 1e-4]))
+    H_rel[:, n : n + 3], H_rel[:, n + 3 : n + 6] = Ja, Jb
+    rel_us = timed(n + 6, H_rel, np.diag([0.01, 0.01, 1e-4]))
     return {"filterpy_update_depth_us": depth_us, "filterpy_update_relative_pose_us": rel_us}
 
 

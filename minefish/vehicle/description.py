@@ -62,6 +62,19 @@ class NominalDynamics(_Spec):
     drag_quadratic: tuple[float, float, float, float] = (55.0, 160.0, 160.0, 6.0)
     max_thrust: tuple[float, float, float, float] = (40.0, 12.0, 12.0, 4.0)
     net_buoyancy_n: float = Field(0.5, description="positive: the hull floats up slowly")
+    thrust_tolerance_fraction: float = Field(
+        0.10, ge=0, le=1, description="1 sigma of the true thrust about max_thrust (propellers)"
+    )
+    drag_tolerance_fraction: float = Field(
+        0.30, ge=0, le=1, description="1 sigma of the true drag about the drag coefficients"
+    )
+
+    def thrust_gain_sigma(self) -> float:
+        """1 sigma of the surge thrust gain the navigation filter estimates: at cruise
+        the speed goes as sqrt(thrust / drag), so a thrust error and a drag error move
+        it alike, and the gain that gives the true cruise speed on the nominal drag is
+        off by both (to first order, independent)."""
+        return math.hypot(self.thrust_tolerance_fraction, self.drag_tolerance_fraction)
 
 
 class ImuSpec(_Spec):

@@ -63,6 +63,14 @@ class InitialUncertainty(BaseModel):
     velocity_mps: float = Field(0.2, ge=0, description="u, v and w")
     yaw_rate_radps: float = Field(0.05, ge=0)
     gyro_bias_radps: float = Field(_IMU_DEFAULTS.gyro_bias_initial, ge=0)
+    thrust_gain: float | None = Field(
+        None,
+        ge=0,
+        description=(
+            "1 sigma of the surge thrust gain error KU; None: from the vehicle "
+            "description's thrust and drag tolerances (NominalDynamics.thrust_gain_sigma)"
+        ),
+    )
 
 
 class FilterConfig(BaseModel):
@@ -91,6 +99,14 @@ class FilterConfig(BaseModel):
         10.0, gt=0, description="time constant of the damped random walk"
     )
     position_noise_density: float = Field(0.005, ge=0, description="m/sqrt(s)")
+    # Chosen on the navigation bench's development seeds (0-6: three mines, four caves,
+    # 500 m): under the realistic profile the worst drift was 16.8 % at 1e-3 and 7.9 %
+    # at 3e-4 (mean 5.3 % and 3.6 %; no gain state at all: worst 39.5 %, mean 13.8 %);
+    # under the ideal one, whose true gain is nominal, the worst was 1.31 % and 1.14 %
+    # (no gain state: 1.80 %). 3e-4 lets the gain move 2 % in an hour's dive.
+    thrust_gain_walk: float = Field(
+        3.0e-4, ge=0, description="random walk of the surge thrust gain KU, 1/sqrt(s)"
+    )
     thruster_model: bool = Field(
         False, description="drive u, v, w by the thruster commands and the vehicle's drag"
     )
@@ -147,6 +163,7 @@ class FilterConfig(BaseModel):
                 self.thruster_noise_density if self.thruster_model else self.velocity_noise_density
             ),
             position_noise_density=self.position_noise_density,
+            thrust_gain_walk=self.thrust_gain_walk,
         )
 
     def initial_covariance(self) -> FloatArray:
@@ -161,5 +178,6 @@ class FilterConfig(BaseModel):
             i.velocity_mps,
             i.yaw_rate_radps,
             i.gyro_bias_radps,
+            self.vehicle.thrust_gain_sigma() if i.thrust_gain is None else i.thrust_gain,
         )
         return np.diag(np.square(np.array(sig, dtype=np.float64)))
