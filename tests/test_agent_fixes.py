@@ -22,6 +22,7 @@ from autonomy.leaving import leave
 from autonomy.tasks.home import RETRACE_RESTARTS
 from minefish.apps.mission import load_mission
 from minefish.vehicle.messages import ImuSample
+from navigation.models import N_STATE
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 
@@ -104,7 +105,7 @@ def test_fixes_on_one_tunnel_share_one_anchor_and_count_its_error_once() -> None
     assert agent.counts["relocalisations"] == 10
     assert len(nav.anchor_ids) == 1
     a = nav.anchor_ids[0]
-    k = 9 + 3 * nav.clone_ids.index(a)
+    k = N_STATE + 3 * nav.clone_ids.index(a)
     # the anchor grew along x as the landmarks' covariance did, not along y
     assert nav.P[k, k] > nav.P[k + 1, k + 1] + 0.3
     # independent fixes would leave (1/9 + 10/(4 + 2.25))^-1 = 0.58 m^2; the shared
