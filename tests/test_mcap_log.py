@@ -28,6 +28,7 @@ from minefish.core.numeric_env import NUMERIC_ENV_METADATA, numeric_environment
 from minefish.vehicle.messages import (
     MESSAGE_TYPES,
     CollisionEvent,
+    CurrentTruth,
     DepthSample,
     GroundTruth,
     HorizontalSonarBeam,
@@ -67,6 +68,7 @@ def one_of_each() -> list[Message]:
         ThrusterCommand(7, 1.0, -1.0, 0.5, -0.125),
         CollisionEvent(8, np.array([4.0, 5.0, -6.0]), 0.42),
         SensorFault(9, "depth", "reading out of range", {"value": -math.inf, "limit": 300.0}),
+        CurrentTruth(10, np.array([0.05, -0.0, 1e-3])),
     ]
 
 
