@@ -4,7 +4,7 @@ Nothing here keeps state: every function maps arrays to arrays, and each model h
 its analytic Jacobian next to it (the tests check them all against central finite
 differences).
 
-State layout (the *core* state, ``N_STATE`` = 10 entries; the filter appends cloned
+State layout (the *core* state, ``N_STATE`` = 11 entries; the filter appends cloned
 planar poses after it):
 
 ====  =====  ==========================================================  =====
@@ -20,6 +20,7 @@ index name   meaning                                                     unit
 7     R      yaw rate (rate of change of YAW) over the last step         rad/s
 8     BG     bias of the body-z gyro                                     rad/s
 9     KU     surge thrust gain error: true thrust / nominal thrust - 1  1
+10    KV     sway thrust gain error, likewise                            1
 ====  =====  ==========================================================  =====
 
 Thrust gain. A vehicle's drag is known from its data sheet to +-30 % and its thrust to
@@ -30,7 +31,12 @@ trajectory along the tunnel. KU is that error as a gain on the nominal surge thr
 (``(1 + KU) * max_thrust * demand``), a slowly walking state the scan-matching
 registrations calibrate through the velocity they imply; its prior comes from the
 vehicle description's stated tolerances (:meth:`NominalDynamics.thrust_gain_sigma`).
-Sway and heave keep their nominal gains: sway demands are small, heave is measured.
+KV is the same for sway. The sway demands of a vehicle holding the middle of a tunnel
+are small, a few per cent, where an ESC's dead band and a propeller's weaker reverse
+thrust take most of what the nominal model gives: the nominal model then predicts a
+crab the vehicle does not make, a lateral error each sonar turn that the registrations
+contradict. KV learns the sway's effective gain from them. Heave keeps its nominal gain:
+depth is measured.
 
 Conventions are those of :mod:`minefish.vehicle.messages`: world z up, body x forward, y left,
 z up (FLU).
@@ -74,11 +80,11 @@ from minefish.vehicle.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
-X, Y, Z, YAW, U, V, W, R, BG, KU = range(10)
-N_STATE = 10
+X, Y, Z, YAW, U, V, W, R, BG, KU, KV = range(11)
+N_STATE = 11
 POSE_INDICES = (X, Y, YAW)
 """The planar pose (x, y, yaw) a clone copies and a relative-pose measurement relates."""
-STATE_NAMES = ("x", "y", "z", "yaw", "u", "v", "w", "r", "b_g", "k_u")
+STATE_NAMES = ("x", "y", "z", "yaw", "u", "v", "w", "r", "b_g", "k_u", "k_v")
 
 
 class MotionInputs(NamedTuple):
@@ -164,7 +170,7 @@ class ProcessNoise:
       (discretised exactly); for the thruster model it is the model error.
     * ``position_noise_density``: m/sqrt(s), what the kinematics leave out (currents,
       the level-versus-body frame difference). Small.
-    * ``thrust_gain_walk``: random walk of KU, 1/sqrt(s): how fast the thrusters'
+    * ``thrust_gain_walk``: random walk of KU and KV, 1/sqrt(s): how fast the thrusters'
       effective gain may change (battery sag, fouling, and the dead band's share of
       the demand when the cruise demand changes).
 
@@ -251,8 +257,9 @@ def propagate(
     F[YAW, BG] = dt * drate_db
     F[R, BG] = drate_db
     F[BG, BG] = 1.0
-    F[KU, KU] = 1.0
+    F[KU, KU] = F[KV, KV] = 1.0
     out[KU] = float(x[KU])
+    out[KV] = float(x[KV])
 
     # velocity rows
     if params.velocity_model == "random_walk":
@@ -268,13 +275,14 @@ def propagate(
         )
         demand = (inputs.surge, inputs.sway, inputs.heave)
         extra = (0.0, 0.0, params.net_buoyancy_n)
-        gain = (1.0 + float(x[KU]), 1.0, 1.0)
+        gain = (1.0 + float(x[KU]), 1.0 + float(x[KV]), 1.0)
         for k, (i, s) in enumerate(((U, u), (V, v), (W, w))):
             thrust = tmax[k] * demand[k]
             force = gain[k] * thrust + extra[k] - d1[k] * s - d2[k] * abs(s) * s
             out[i] = s + dt * force / m[k]
             F[i, i] = 1.0 + dt * (-d1[k] - 2.0 * d2[k] * abs(s)) / m[k]
         F[U, KU] = dt * tmax[0] * demand[0] / m[0]
+        F[V, KV] = dt * tmax[1] * demand[1] / m[1]
     return out, F
 
 
@@ -305,7 +313,7 @@ def process_noise(dt: float, noise: ProcessNoise, params: MotionParams) -> Float
     Q[YAW, R] = Q[R, YAW] = g2
     Q[BG, BG] = noise.gyro_bias_walk**2 * dt
     if params.velocity_model == "thruster":
-        Q[KU, KU] = noise.thrust_gain_walk**2 * dt
+        Q[KU, KU] = Q[KV, KV] = noise.thrust_gain_walk**2 * dt
     for i, q in zip((U, V, W), noise.velocity_noise_density, strict=True):
         if params.velocity_model == "random_walk":
             tau = params.damping_time_s

@@ -622,7 +622,7 @@ def test_cloning_equals_the_batch_solution_on_a_linear_case() -> None:
         ),
         gates=GateConfig(depth=None, relative_pose=None),
     )
-    x0 = np.array([1.0, -2.0, -3.0, 0.0, 0.3, -0.1, 0.05, 0.0, 0.0, 0.0])
+    x0 = np.array([1.0, -2.0, -3.0, 0.0, 0.3, -0.1, 0.05, 0.0, 0.0, 0.0, 0.0])
     f = NavigationFilter(config, x0=x0, stamp_ns=0)
     k_a, k_b, dt = 50, 200, 0.01
     for k in range(1, k_a + 1):
@@ -926,12 +926,12 @@ def test_the_step_cost_benchmark_times_every_step_and_its_baseline() -> None:
     assert all(math.isfinite(v) and v > 0 for v in costs.values())
 
 
-def test_the_thrust_gain_is_learnt_from_relative_poses_and_holds_the_speed() -> None:
+def test_the_thrust_gains_are_learnt_from_relative_poses_and_hold_the_velocity() -> None:
     # The true vehicle gives 15 % less surge thrust than its description says. Driven
     # straight at a constant demand with a scan-matching-like relative pose every 6 s,
     # the filter's KU settles near the true -0.15 and its speed on the truth's; with KU
     # pinned to zero (no prior) the speed stays the nominal model's, 8 % too high.
-    from navigation.models import KU, propagate
+    from navigation.models import KU, KV, propagate
 
     nominal = NominalDynamics()
     true_params = MotionParams.from_vehicle(
@@ -944,13 +944,13 @@ def test_the_thrust_gain_is_learnt_from_relative_poses_and_holds_the_speed() -> 
         truth.append(propagate(truth[-1], MotionInputs(0, 0, 0, surge=0.45), dt, true_params)[0])
     rng = np.random.default_rng(3)
 
-    def run(gain_sigma: float | None) -> NavigationFilter:
+    def run(gain_sigma: float | None, command: ThrusterCommand = demand) -> NavigationFilter:
         config = FilterConfig(
             thruster_model=True,
             initial=InitialUncertainty(thrust_gain=gain_sigma, velocity_mps=0.01),
         )
         f = NavigationFilter(config, x0=np.zeros(N_STATE), stamp_ns=0)
-        f.set_command(demand)
+        f.set_command(command)
         last: tuple[int, int] | None = None
         for k in range(1, 12_001):
             f.predict_imu(imu(k * 10 * MS))
@@ -974,3 +974,11 @@ def test_the_thrust_gain_is_learnt_from_relative_poses_and_holds_the_speed() -> 
     assert learnt.x[U] == pytest.approx(true_u, rel=0.01)
     assert pinned.x[KU] == 0.0
     assert pinned.x[U] > 1.05 * true_u
+
+    # A sway demand of 3 % inside the ESC's dead band: the vehicle does not crab, the
+    # nominal model says 1.7 cm/s; KV learns that the sway gives less than it says.
+    crab = ThrusterCommand(0, 0.45, 0.03, 0.0, 0.0)
+    learnt, pinned = run(None, crab), run(0.0, crab)
+    assert learnt.x[KV] < -0.25  # on its way from the nominal 0 (the prior holds it)
+    assert abs(learnt.x[V]) < 0.004 < 0.012 < pinned.x[V]
+    assert abs(learnt.x[Y]) < 0.1 * abs(pinned.x[Y])

@@ -67,7 +67,7 @@ class InitialUncertainty(BaseModel):
         None,
         ge=0,
         description=(
-            "1 sigma of the surge thrust gain error KU; None: from the vehicle "
+            "1 sigma of the surge and sway thrust gain errors KU, KV; None: from the vehicle "
             "description's thrust and drag tolerances (NominalDynamics.thrust_gain_sigma)"
         ),
     )
@@ -178,6 +178,6 @@ class FilterConfig(BaseModel):
             i.velocity_mps,
             i.yaw_rate_radps,
             i.gyro_bias_radps,
-            self.vehicle.thrust_gain_sigma() if i.thrust_gain is None else i.thrust_gain,
+            *(2 * (self.vehicle.thrust_gain_sigma() if i.thrust_gain is None else i.thrust_gain,)),
         )
         return np.diag(np.square(np.array(sig, dtype=np.float64)))
