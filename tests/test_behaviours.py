@@ -379,8 +379,62 @@ def test_the_campaign_summary_and_table() -> None:
     assert body["met"]["docked_fraction"] is False
     assert body["met"]["false_loop_closures"] is True
     table = format_table(body)
-    assert "docked 75%" in table
+    assert "docked 3 of 4, 75%" in table
     assert "MISSED" in table
+    # the sample's figures: the interval, the percentiles, the causes
+    lo, hi = f["docked_fraction_ci95"]
+    assert 0.30 < lo < 0.75 < hi < 0.96
+    assert f["final_distance_to_tether_m"]["p50"] == pytest.approx(0.1)
+    assert f["final_distance_to_tether_m"]["max"] == pytest.approx(50.0)
+    assert f["failure_causes"] == {"lost (time)": 1}
+    assert f["seed_set"] == "development"
+    assert "lost (time) x1" in table
+
+
+def test_the_wilson_interval_is_honest_at_the_ends() -> None:
+    from minefish.apps.campaign import wilson_interval
+
+    # 20 of 20 docked does not mean 100 %: the lower bound is about 84 %
+    lo, hi = wilson_interval(20, 20)
+    assert lo == pytest.approx(0.8389, abs=1e-3)
+    assert hi == 1.0
+    lo, hi = wilson_interval(0, 40)
+    assert lo == 0.0
+    assert hi == pytest.approx(0.0876, abs=1e-3)
+    # the textbook example: 38 of 40 (95 %) is 83.5-98.6 %
+    lo, hi = wilson_interval(38, 40)
+    assert lo == pytest.approx(0.835, abs=2e-3)
+    assert hi == pytest.approx(0.986, abs=2e-3)
+
+
+def test_a_campaign_plot_is_written(tmp_path: Path) -> None:
+    from minefish.apps.campaign import plot_campaign, summarise
+
+    runs = [
+        {
+            "seed": 100000 + s,
+            "world": "w",
+            "outcome": ["docked", "lost", "collided"][s % 3],
+            "docked": s % 3 == 0,
+            "final_distance_to_tether_m": [0.1, 40.0, 3.0][s % 3],
+            "final_position_error_m": 2.0 * s,
+            "distance_travelled_m": 1000.0,
+            "explored_fraction": 0.9,
+            "loop_closures_true": 1,
+            "loop_closures_false": 0,
+            "map_matches_ground_truth": True,
+            "sim_time_s": 1000.0,
+            "realtime_factor": 25.0,
+            "guard_reason": [None, "time: 10 s left, 20 needed", "collision"][s % 3],
+        }
+        for s in range(6)
+    ]
+    body = summarise(runs)
+    assert body["figures"]["seed_set"] == "held_out"
+    assert body["figures"]["failure_causes"] == {"collided (collision)": 2, "lost (time)": 2}
+    assert body["figures"]["drift_percent"]["max"] == pytest.approx(1.0)
+    plot_campaign(body, tmp_path / "campaign.png")
+    assert (tmp_path / "campaign.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_the_real_agent_leaves_no_half_state_when_its_tasks_are_pre_empted() -> None:

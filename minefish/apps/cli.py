@@ -245,7 +245,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="one mission per seed (each a new procedural world), with the figures over all",
     )
     campaign.add_argument("mission", type=Path, nargs="?", help="mission file (YAML)")
-    campaign.add_argument("--seeds", default="100-119", help="e.g. 100-119 or 1,4,7-9")
+    campaign.add_argument(
+        "--seeds",
+        default="held-out:20",
+        help=(
+            "held-out[:N] (100000-100999, to report), dev[:N] (0-4999, to tune on) "
+            "or explicit seeds, e.g. 100000-100039 or 1,4,7-9 (default: held-out:20)"
+        ),
+    )
     campaign.add_argument("--out", type=Path, required=True, help="output directory")
     campaign.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
     _add_profile(campaign)
