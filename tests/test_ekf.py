@@ -25,6 +25,8 @@ from navigation.ekf.update import _covariance3, _whitening3
 from navigation.errors import NavigationInputError
 from navigation.models import (
     BG,
+    KU,
+    KV,
     N_STATE,
     YAW,
     MotionInputs,
@@ -74,12 +76,13 @@ def central_jacobian(
 
 
 def random_state(rng: np.random.Generator) -> np.ndarray:
-    x = np.empty(N_STATE)
+    x = np.zeros(N_STATE)
     x[:3] = rng.uniform(-50, 50, 3)
     x[YAW] = rng.uniform(-3.0, 3.0)
     x[U : W + 1] = rng.uniform(-0.8, 0.8, 3)
     x[7] = rng.uniform(-0.5, 0.5)
     x[BG] = rng.uniform(-0.01, 0.01)
+    x[KU : KV + 1] = rng.uniform(-0.2, 0.2, 2)
     return x
 
 
@@ -792,6 +795,26 @@ def test_a_gyro_spike_is_held_out_and_counted() -> None:
     assert spiked.stats["imu"].rejected_gate == 1
     # The held reading equals the true one here, so the estimate is unaffected.
     assert spiked.pose().yaw == pytest.approx(clean.pose().yaw, abs=1e-12)
+
+
+def test_a_real_step_of_the_rate_is_taken_after_one_held_sample() -> None:
+    """A vehicle spinning at 0.56 rad/s stopped dead by a wall: the rate drops by more
+    than the spike gate in one sample. One sample is held (it could have been a
+    spike); the next confirms the new level and is taken, so the estimate stops
+    turning instead of integrating the old rate for as long as the vehicle is still."""
+    nav = NavigationFilter(FilterConfig(), x0=np.zeros(N_STATE))
+    outcomes = []
+    for k in range(300):
+        gz = 0.56 if k < 100 else 0.0
+        g = np.array([0.0, 0.0, gz])
+        outcomes.append(nav.predict_imu(ImuSample(k * 10_000_000, np.zeros(3), g)))
+        if k == 99:
+            yaw_at_stop = nav.pose().yaw
+    assert outcomes.count(Outcome.REJECTED_GATE) == 1
+    assert outcomes[100] == Outcome.REJECTED_GATE
+    assert outcomes[101] == Outcome.ACCEPTED
+    # one held sample: 10 ms of the old rate, 5.6 mrad (and the yaw-rate state's lag)
+    assert abs(nav.pose().yaw - yaw_at_stop) < 0.02
 
 
 def test_a_pose_fix_pulls_the_pose_gates_outliers_and_counts() -> None:

@@ -41,7 +41,8 @@ class GateConfig(BaseModel):
         description=(
             "largest change of a gyro axis between consecutive samples that is believed: "
             "at 100 Hz, 0.5 rad/s is 50 rad/s^2, far beyond what a small AUV can do, so a "
-            "bigger step is a spike; the last good reading is held in its place"
+            "bigger step is a spike and the last good reading is held in its place, unless "
+            "the next sample confirms the new level (a real step: a vehicle stopped dead)"
         ),
     )
 

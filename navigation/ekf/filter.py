@@ -133,6 +133,7 @@ class NavigationFilter(_Updates, _Cloning, _Prediction):
         self._anchor_ids: set[int] = set()  # ids are never reused: once an anchor, always
         self._tilt: tuple[float, float] = (0.0, 0.0)
         self._last_gyro: tuple[float, float, float] | None = None
+        self._gyro_jump: tuple[float, float, float] | None = None
         self._command: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._events: list[_Event] = []
         self._pending: list[_Depth] = []
@@ -292,14 +293,27 @@ class NavigationFilter(_Updates, _Cloning, _Prediction):
         outcome = Outcome.ACCEPTED
         step = self.config.gates.gyro_step_radps
         last = self._last_gyro
+        jump = self._gyro_jump
+        self._gyro_jump = None
         if (
             step is not None
             and last is not None
             and max(abs(gx - last[0]), abs(gy - last[1]), abs(gz - last[2])) > step
         ):
-            # A spike: propagate with the last good reading, and count the sample.
-            gx, gy, gz = last
-            outcome = Outcome.REJECTED_GATE
+            if (
+                jump is not None
+                and max(abs(gx - jump[0]), abs(gy - jump[1]), abs(gz - jump[2])) <= step
+            ):
+                # Two samples in a row at the new level: the rate truly changed (a
+                # vehicle stopped dead by a wall, a thruster cutting out), not a spike;
+                # holding the old rate would integrate a turn nobody makes.
+                pass
+            else:
+                # A spike: propagate with the last good reading, count the sample, and
+                # remember it in case the next one confirms it.
+                self._gyro_jump = (gx, gy, gz)
+                gx, gy, gz = last
+                outcome = Outcome.REJECTED_GATE
         self._last_gyro = (gx, gy, gz)
         imu = _Imu((stamp, 0, self._next_seq()), (gx, gy, gz))
         events = self._events

@@ -74,6 +74,7 @@ class _FilterState:
     _anchor_ids: set[int]
     _tilt: tuple[float, float]
     _last_gyro: tuple[float, float, float] | None
+    _gyro_jump: tuple[float, float, float] | None  # a rejected jump the next sample may confirm
     _command: tuple[float, float, float]
     _events: list[_Event]
     _pending: list[_Depth]
