@@ -55,8 +55,36 @@ def test_the_short_mission_explores_closes_its_loop_and_docks(
     assert s["loop_closures_false"] == 0
     assert s["map_matches_ground_truth"] is True, s["map_match_detail"]
     assert s["collisions"] == 0
+    assert s["false_places"] == 0
+    assert s["fixes_scored"] >= 1  # every accepted pose fix scored against the truth
+    assert s["false_fixes"] == 0, s["false_fix_list"]
+    assert s["final_speed_mps"] <= 0.1
+    assert s["at_rest_s"] >= 3.0
     assert s["mission"]["name"] == "short-loop"
     assert s["sim_time_s"] < load_mission(MISSIONS / "short_loop.yaml").mission.limits.duration_s
+
+
+def test_docked_is_strict_the_truth_at_rest_within_the_tolerance() -> None:
+    """The agent's own flag is not enough: docked is the true distance, the true speed
+    and a rest of 3 s at the end."""
+    from types import SimpleNamespace
+
+    import py_trees
+
+    from minefish.apps.run import _outcome
+
+    agent = SimpleNamespace(
+        docked=True,
+        collisions=0,
+        mission_plan=SimpleNamespace(dock=SimpleNamespace(tolerance_m=0.5)),
+    )
+    ok = py_trees.common.Status.SUCCESS
+    assert _outcome(agent, 0.3, ok, False, 0.02, 10.0) == "docked"  # type: ignore[arg-type]
+    assert _outcome(agent, 0.6, ok, False, 0.02, 10.0) == "returned_not_docked"  # type: ignore[arg-type]
+    assert _outcome(agent, 0.3, ok, False, 0.15, 10.0) == "returned_not_docked"  # type: ignore[arg-type]
+    assert _outcome(agent, 0.3, ok, False, 0.02, 1.0) == "returned_not_docked"  # type: ignore[arg-type]
+    agent.docked = False
+    assert _outcome(agent, 0.3, ok, False, 0.0, 10.0) == "returned_not_docked"  # type: ignore[arg-type]
 
 
 def test_the_log_holds_sensors_estimates_map_events_and_tree(

@@ -159,6 +159,9 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         "explored_fraction": _percentiles(explored),
         "false_loop_closures": false_lc,
         "true_loop_closures": true_lc,
+        "false_places": sum(int(r.get("false_places", 0)) for r in results),
+        "false_fixes": sum(int(r.get("false_fixes", 0)) for r in results),
+        "fixes_scored": sum(int(r.get("fixes_scored", 0)) for r in results),
         "explored_fraction_mean": sum(explored) / n,
         "explored_fraction_min": explored[0],
         "map_match_fraction": matched / n,
@@ -211,7 +214,9 @@ def format_table(body: dict[str, Any]) -> str:
             f"docked {f['docked']} of {f['missions']}, {100 * f['docked_fraction']:.0f}%"
             f" (95% CI {100 * lo:.0f}-{100 * hi:.0f}%; target 95%: {mark('docked_fraction')});"
             f" false loop closures {f['false_loop_closures']}"
-            f" (target 0: {mark('false_loop_closures')}); true {f['true_loop_closures']}",
+            f" (target 0: {mark('false_loop_closures')}); true {f['true_loop_closures']};"
+            f" false places {f['false_places']}; false fixes {f['false_fixes']}"
+            f" of {f['fixes_scored']} scored",
             f"explored mean {100 * f['explored_fraction_mean']:.0f}%,"
             f" min {100 * f['explored_fraction_min']:.0f}%"
             f" (target 90%: {mark('explored_fraction_mean')});"

@@ -69,6 +69,17 @@ FloatArray = NDArray[np.float64]
 NS = 1_000_000_000
 OUTCOMES = ("docked", "returned_not_docked", "lost", "collided", "aborted")
 NEAR_TETHER_M = 5.0
+TRUE_PLACE_M = 3.0
+"""A mapped place is a true node only if the vehicle truly was this close to the node
+when it found it; farther, it is a false place (strict scoring)."""
+FALSE_FIX_M = 2.0
+FALSE_FIX_CHI2 = 11.829  # chi-square, 2 dof, at 99.73 % (3 sigma)
+"""A pose fix is false when it moves the estimate away from the truth by more than
+FALSE_FIX_M, or leaves the truth outside the estimate's 3-sigma ellipse."""
+DOCKED_SPEED_MPS = 0.1
+DOCKED_REST_S = 3.0
+"""Docked: within the dock tolerance of the tether, truly slower than this, and that
+slow for this long at the end (a vehicle drifting past the tether has not docked)."""
 FLUSH_EVERY_NS = 2 * NS  # the log is flushed this often (sim time): a crash loses less
 
 ESTIMATE_SCHEMA: dict[str, Any] = {
@@ -127,6 +138,10 @@ class MissionSummary:
     explored_fraction: float
     loop_closures_true: int
     loop_closures_false: int
+    false_places: int
+    fixes_scored: int
+    false_fixes: int
+    false_fix_list: list[dict[str, Any]]
     map_matches_ground_truth: bool
     map_match_detail: str
     sim_time_s: float
@@ -139,6 +154,8 @@ class MissionSummary:
     distance_travelled_m: float
     places: int
     final_position_error_m: float
+    final_speed_mps: float
+    at_rest_s: float
     energy_used_wh: float
     counts: dict[str, int] = field(default_factory=dict)
     navigation: dict[str, Any] = field(default_factory=dict)
@@ -157,6 +174,7 @@ class _Truth:
         self.xyz: list[FloatArray] = []
         self.yaw: list[float] = []
         self.estimated: list[tuple[float, float]] = []
+        self.moving_ns: int | None = None  # the last stamp at which it moved faster
 
     def add_estimate(self, x: float, y: float) -> None:
         self.estimated.append((x, y))
@@ -166,6 +184,8 @@ class _Truth:
 
     def add(self, gt: GroundTruth) -> None:
         self.last = gt
+        if float(np.linalg.norm(gt.velocity_world)) > DOCKED_SPEED_MPS or self.moving_ns is None:
+            self.moving_ns = int(gt.stamp_ns)
         if self.stamps and gt.stamp_ns - self.stamps[-1] < 100_000_000:
             return
         self.stamps.append(int(gt.stamp_ns))
@@ -181,6 +201,64 @@ class _Truth:
 
     def track(self) -> FloatArray:
         return np.asarray(self.xyz).reshape(-1, 3)
+
+
+FIX_EVENTS = {"relocalised": "outcome", "loop_closure": "pose_fix"}
+"""The events of an accepted pose fix (relocalisations at places and landmarks, the
+docking survey's, loop closures), and the data field that says it was accepted."""
+
+
+class _FixScore:
+    """Every accepted pose fix scored against the truth (strict scoring): the horizontal
+    error of the estimate just before the control period that applied it and just
+    after, and whether the truth is inside the 3-sigma ellipse after it."""
+
+    def __init__(self) -> None:
+        self.scored = 0
+        self.false: list[dict[str, Any]] = []
+        self._before: tuple[float, float, float, float] | None = None
+
+    def before(self, agent: Agent, truth: _Truth) -> None:
+        if truth.last is None:
+            self._before = None
+            return
+        x = agent.navigator.nav.x.reshape(-1)
+        p = truth.last.position_world
+        self._before = (float(x[X]), float(x[Y]), float(p[0]), float(p[1]))
+
+    def score(self, ev: Any, agent: Agent, truth: _Truth) -> None:
+        if self._before is None or truth.last is None:
+            return
+        nav = agent.navigator.nav
+        x = nav.x.reshape(-1)
+        p = truth.last.position_world
+        ex, ey, tx, ty = self._before
+        err_before = math.hypot(ex - tx, ey - ty)
+        d = np.array([float(x[X]) - float(p[0]), float(x[Y]) - float(p[1])])
+        err_after = float(np.hypot(d[0], d[1]))
+        P = nav.P[np.ix_([X, Y], [X, Y])]
+        try:
+            m2 = float(d @ np.linalg.solve(P, d))
+        except np.linalg.LinAlgError:
+            m2 = math.inf
+        self.scored += 1
+        away = err_after - err_before > FALSE_FIX_M
+        outside = not m2 <= FALSE_FIX_CHI2
+        ev.data["fix_error_before_m"] = round(err_before, 2)
+        ev.data["fix_error_after_m"] = round(err_after, 2)
+        ev.data["fix_false"] = bool(away or outside)
+        if away or outside:
+            self.false.append(
+                {
+                    "time_s": round(ev.stamp_ns / NS, 1),
+                    "kind": ev.kind,
+                    "text": ev.text,
+                    "error_before_m": round(err_before, 2),
+                    "error_after_m": round(err_after, 2),
+                    "mahalanobis2": round(m2, 1) if math.isfinite(m2) else None,
+                    "why": "moved away from the truth" if away else "truth outside 3 sigma",
+                }
+            )
 
 
 Observer = Callable[[int, Agent, Any], None]
@@ -219,6 +297,8 @@ def run_mission(
     truth = _Truth()
     truth_of: dict[int, str] = {}
     closures_true = closures_false = 0
+    false_places: set[int] = set()
+    fixes = _FixScore()
     limit_ns = round(m.limits.duration_s * NS)
     logging_on = m.logging.mcap
     metadata = {**_metadata(loaded, world, link), **(extra_metadata or {})}
@@ -242,6 +322,7 @@ def run_mission(
             rec.__enter__()
             _write_world(rec, world)
         while link.now_ns < limit_ns:
+            fixes.before(agent, truth)  # (a fix may come in a message or in the tick)
             command = agent.command()
             messages: list[Message] = [command, *link.step(command)]
             for msg in messages:
@@ -261,18 +342,22 @@ def run_mission(
                 if ev.kind == "place":
                     node = int(ev.data["node"])
                     true_xyz = truth.at(ev.stamp_ns)
-                    truth_of[node] = nearest_true_place(world.graph, true_xyz)
-                    ev.data["true_node"] = truth_of[node]
-                    ev.data["true_node_distance_m"] = round(
-                        float(
-                            np.linalg.norm(
-                                world.graph.nodes[truth_of[node]].position_world - true_xyz
-                            )
-                        ),
-                        2,
+                    nearest = nearest_true_place(world.graph, true_xyz)
+                    dist = float(
+                        np.linalg.norm(world.graph.nodes[nearest].position_world - true_xyz)
                     )
-                elif ev.kind == "loop_closure":
-                    ok = truth_of.get(int(ev.data["kept"])) == truth_of.get(int(ev.data["merged"]))
+                    ev.data["true_node"] = nearest
+                    ev.data["true_node_distance_m"] = round(dist, 2)
+                    if dist <= TRUE_PLACE_M:
+                        truth_of[node] = nearest
+                    else:  # nowhere near a true place: a false one
+                        false_places.add(node)
+                        ev.data["false_place"] = True
+                if ev.kind in FIX_EVENTS and ev.data.get(FIX_EVENTS[ev.kind]) == "accepted":
+                    fixes.score(ev, agent, truth)
+                if ev.kind == "loop_closure":
+                    kept = truth_of.get(int(ev.data["kept"]))
+                    ok = kept is not None and kept == truth_of.get(int(ev.data["merged"]))
                     closures_true += ok
                     closures_false += not ok
                     ev.data["true"] = bool(ok)
@@ -338,6 +423,8 @@ def run_mission(
         closures_false,
         status,
         wall0,
+        len(false_places),
+        fixes,
     )
     body = summary.as_dict()
     (out / "summary.json").write_text(
@@ -474,9 +561,22 @@ def _write_map(rec: McapRecorder, tmap: TopologicalMap, now: int) -> None:
 
 
 def _outcome(
-    agent: Agent, final_dist: float, status: py_trees.common.Status, timed_out: bool
+    agent: Agent,
+    final_dist: float,
+    status: py_trees.common.Status,
+    timed_out: bool,
+    speed_mps: float = 0.0,
+    rest_s: float = math.inf,
 ) -> str:
-    if agent.docked and final_dist <= _dock_tolerance(agent):
+    """The mission's outcome by the truth. Docked is strict: the agent says so, and the
+    vehicle is truly within the dock tolerance of the tether, slower than
+    :data:`DOCKED_SPEED_MPS` and has been for :data:`DOCKED_REST_S`."""
+    if (
+        agent.docked
+        and final_dist <= _dock_tolerance(agent)
+        and speed_mps <= DOCKED_SPEED_MPS
+        and rest_s >= DOCKED_REST_S
+    ):
         return "docked"
     if final_dist <= NEAR_TETHER_M:
         return "returned_not_docked"
@@ -503,6 +603,8 @@ def _summarise(
     closures_false: int,
     status: py_trees.common.Status,
     wall0: float,
+    false_places: int = 0,
+    fixes: _FixScore | None = None,
 ) -> MissionSummary:
     if truth.last is None:
         raise HilError("the vehicle sent no ground truth: the run cannot be scored")
@@ -511,11 +613,15 @@ def _summarise(
     tether = np.asarray(world.tether_world)
     final_dist = float(np.linalg.norm(final_xyz - tether))
     timed_out = status == py_trees.common.Status.RUNNING
-    outcome = _outcome(agent, final_dist, status, timed_out)
+    speed = float(np.linalg.norm(truth.last.velocity_world))
+    rest_s = (truth.last.stamp_ns - (truth.moving_ns or truth.last.stamp_ns)) / NS
+    outcome = _outcome(agent, final_dist, status, timed_out, speed, rest_s)
     track = truth.track()
     explored = explored_true_length_m(world.graph, track)
     total = reachable_length_m(world.graph)
-    matches, detail = map_matches_ground_truth(agent.map, truth_of, world.graph, track)
+    matches, detail = map_matches_ground_truth(
+        agent.map, truth_of, world.graph, track, max_depth_m=loaded.mission.limits.max_depth_m
+    )
     x = agent.navigator.nav.x.reshape(-1)
     err = float(np.linalg.norm(np.array([x[X], x[Y]]) - final_xyz[:2]))
     wall = time.perf_counter() - wall0
@@ -530,6 +636,10 @@ def _summarise(
         explored_fraction=round(explored / total, 4) if total > 0 else 0.0,
         loop_closures_true=closures_true,
         loop_closures_false=closures_false,
+        false_places=false_places,
+        fixes_scored=fixes.scored if fixes is not None else 0,
+        false_fixes=len(fixes.false) if fixes is not None else 0,
+        false_fix_list=list(fixes.false) if fixes is not None else [],
         map_matches_ground_truth=matches,
         map_match_detail=detail,
         sim_time_s=round(sim_s, 1),
@@ -542,6 +652,8 @@ def _summarise(
         distance_travelled_m=round(float(truth.last.path_m), 1),
         places=len(agent.map.places()),
         final_position_error_m=round(err, 3),
+        final_speed_mps=round(speed, 3),
+        at_rest_s=round(rest_s, 1),
         energy_used_wh=round(agent.energy_used_wh, 2),
         counts=dict(agent.counts),
         navigation={"filter": nav_counts["filter"], "matcher": nav_counts["matcher"]},

@@ -5,9 +5,12 @@
 * a loop closure is true when the two places it merged are attributed to the same
   true node;
 * the map matches the ground truth when the attribution is one-to-one and turns the
-  built edges into exactly the true tunnels the vehicle travelled (true graph with its
-  bends contracted; a tunnel counts as travelled when the true track passed within
-  ``cover_m`` of at least ``min_cover`` of it).
+  built edges into exactly the true tunnels of the whole true graph the mission could
+  reach (bends contracted; a tunnel more than half of which lies below the mission's
+  depth limit is out of reach): a map of the tunnels the vehicle happened to drive,
+  at 8 % explored, is not the mine's map. ``whole_graph=False`` asks only for the
+  tunnels travelled (the true track passed within ``cover_m`` of at least
+  ``min_cover`` of them).
 """
 
 from __future__ import annotations
@@ -99,7 +102,13 @@ def _resample(poly: FloatArray, step: float) -> FloatArray:
 
 
 def map_matches_ground_truth(
-    tmap: TopologicalMap, truth_of: dict[int, str], graph: TunnelGraph, track_xyz: FloatArray
+    tmap: TopologicalMap,
+    truth_of: dict[int, str],
+    graph: TunnelGraph,
+    track_xyz: FloatArray,
+    *,
+    whole_graph: bool = True,
+    max_depth_m: float | None = None,
 ) -> tuple[bool, str]:
     places, edges = place_graph(tmap)
     images = [truth_of.get(p) for p in places]
@@ -109,7 +118,14 @@ def map_matches_ground_truth(
         dup = [k for k, v in Counter(images).items() if v > 1]
         return False, f"true node(s) {dup[:5]} found as more than one place"
     tunnels = contracted_tunnels(graph)
-    done = travelled(tunnels, track_xyz)
+    if whole_graph:
+        done = [
+            max_depth_m is None
+            or float(np.mean(_resample(t.polyline_world, 1.0)[:, 2] >= -max_depth_m)) >= 0.5
+            for t in tunnels
+        ]
+    else:
+        done = travelled(tunnels, track_xyz)
     want = Counter(tuple(sorted((t.a, t.b))) for t, d in zip(tunnels, done, strict=True) if d)
     have = Counter(tuple(sorted((truth_of[a], truth_of[b]))) for a, b in edges)
     if want == have:
