@@ -4,7 +4,7 @@ Nothing here keeps state: every function maps arrays to arrays, and each model h
 its analytic Jacobian next to it (the tests check them all against central finite
 differences).
 
-State layout (the *core* state, ``N_STATE`` = 12 entries; the filter appends cloned
+State layout (the *core* state, ``N_STATE`` = 11 entries; the filter appends cloned
 planar poses after it):
 
 ====  =====  ==========================================================  =====
@@ -21,7 +21,6 @@ index name   meaning                                                     unit
 8     BG     bias of the body-z gyro                                     rad/s
 9     KU     surge thrust gain error: true thrust / nominal thrust - 1  1
 10    KV     sway thrust gain error, likewise                            1
-11    HY     yaw of the horizontal head against the profiling sonar      rad
 ====  =====  ==========================================================  =====
 
 Thrust gain. A vehicle's drag is known from its data sheet to +-30 % and its thrust to
@@ -38,16 +37,6 @@ thrust take most of what the nominal model gives: the nominal model then predict
 crab the vehicle does not make, a lateral error each sonar turn that the registrations
 contradict. KV learns the sway's effective gain from them. Heave keeps its nominal gain:
 depth is measured.
-
-Head yaw. A sonar head bolted to a hull is turned on its mount by a fraction of a
-degree nobody measured. Two turns of the same head registered against each other do
-not see it (both are turned alike), but a horizontal turn fitted onto the surface the
-profiling sonar swept comes out turned by it, and the relative pose between the trail's
-anchor pose and that fit carries the whole angle as yaw. HY is that angle: constant
-(no walk, the mount is rigid), its prior the 1 sigma the vehicle description states
-(``SonarSpec.mounting_yaw_sigma_deg``), made observable by the planar registrations
-(which see the relative yaw without it) beside the surface ones (which see it plus
-the relative yaw).
 
 Conventions are those of :mod:`minefish.vehicle.messages`: world z up, body x forward, y left,
 z up (FLU).
@@ -91,11 +80,11 @@ from minefish.vehicle.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
-X, Y, Z, YAW, U, V, W, R, BG, KU, KV, HY = range(12)
-N_STATE = 12
+X, Y, Z, YAW, U, V, W, R, BG, KU, KV = range(11)
+N_STATE = 11
 POSE_INDICES = (X, Y, YAW)
 """The planar pose (x, y, yaw) a clone copies and a relative-pose measurement relates."""
-STATE_NAMES = ("x", "y", "z", "yaw", "u", "v", "w", "r", "b_g", "k_u", "k_v", "h_y")
+STATE_NAMES = ("x", "y", "z", "yaw", "u", "v", "w", "r", "b_g", "k_u", "k_v")
 
 
 class MotionInputs(NamedTuple):
@@ -268,10 +257,9 @@ def propagate(
     F[YAW, BG] = dt * drate_db
     F[R, BG] = drate_db
     F[BG, BG] = 1.0
-    F[KU, KU] = F[KV, KV] = F[HY, HY] = 1.0
+    F[KU, KU] = F[KV, KV] = 1.0
     out[KU] = float(x[KU])
     out[KV] = float(x[KV])
-    out[HY] = float(x[HY])
 
     # velocity rows
     if params.velocity_model == "random_walk":

@@ -282,7 +282,7 @@ class Navigator:
         )
         if profile is not None:
             z, cov = profile
-            out = nav.update_relative_pose(window[-1].clone, new, z, cov, head_yaw=True)
+            out = nav.update_relative_pose(window[-1].clone, new, z, cov)
             outcomes[str(out)] = outcomes.get(str(out), 0) + 1
         elif isinstance(result, Registration) and window and new >= 0:
             cov = self._scale * _inconsistency(
@@ -343,15 +343,7 @@ class Navigator:
     ) -> tuple[FloatArray, FloatArray] | None:
         """``T_anchor_new`` and its covariance from registering ``scan`` in 3-D onto the
         swept surface (:func:`~navigation.profile_map.register_to_profiles`), in the
-        odometry frame the surface was placed in; None when it cannot be had.
-
-        Its yaw is the relative yaw plus the horizontal head's yaw on its mount (the
-        filter's HY state, :mod:`navigation.models`): the turn is fitted onto another
-        sonar's surface while the anchor's pose comes from the trail, so the head's
-        angle is all in it (on the default mission under ``realistic``, before HY,
-        these registrations were 15 mrad off the true relative yaw, median of 43,
-        against 0.6 mrad for the planar ones, and the heading ran 23 degrees off in
-        25 minutes). The update says so (``head_yaw=True``)."""
+        odometry frame the surface was placed in; None when it cannot be had."""
         trail = self._trail
         ends = trail.poses_at(
             np.array([anchor_scan.reference_ns, scan.reference_ns], dtype=np.int64)

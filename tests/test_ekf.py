@@ -25,7 +25,6 @@ from navigation.ekf.update import _covariance3, _whitening3
 from navigation.errors import NavigationInputError
 from navigation.models import (
     BG,
-    HY,
     KU,
     KV,
     N_STATE,
@@ -84,7 +83,6 @@ def random_state(rng: np.random.Generator) -> np.ndarray:
     x[7] = rng.uniform(-0.5, 0.5)
     x[BG] = rng.uniform(-0.01, 0.01)
     x[KU : KV + 1] = rng.uniform(-0.2, 0.2, 2)
-    x[HY] = rng.uniform(-0.02, 0.02)
     return x
 
 
@@ -627,7 +625,7 @@ def test_cloning_equals_the_batch_solution_on_a_linear_case() -> None:
         ),
         gates=GateConfig(depth=None, relative_pose=None),
     )
-    x0 = np.array([1.0, -2.0, -3.0, 0.0, 0.3, -0.1, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    x0 = np.array([1.0, -2.0, -3.0, 0.0, 0.3, -0.1, 0.05, 0.0, 0.0, 0.0, 0.0])
     f = NavigationFilter(config, x0=x0, stamp_ns=0)
     k_a, k_b, dt = 50, 200, 0.01
     for k in range(1, k_a + 1):
@@ -797,35 +795,6 @@ def test_a_gyro_spike_is_held_out_and_counted() -> None:
     assert spiked.stats["imu"].rejected_gate == 1
     # The held reading equals the true one here, so the estimate is unaffected.
     assert spiked.pose().yaw == pytest.approx(clean.pose().yaw, abs=1e-12)
-
-
-def test_a_turn_fitted_onto_the_profiles_measures_its_yaw_plus_the_head_yaw() -> None:
-    """HY enters only the relative poses flagged ``head_yaw``: a planar registration
-    leaves it alone; fits that all read 10 mrad more turn than the gyro while planar
-    ones agree with it teach the filter the head's angle, not a gyro bias."""
-    f = NavigationFilter(FilterConfig(), stamp_ns=0)
-    t = 0
-    for k in range(60):
-        a = f.clone_pose()
-        for _ in range(100):
-            t += 10_000_000
-            f.predict_imu(imu(t))
-        b = f.clone_pose()
-        pa, _ = f.clone_estimate(a)
-        pb, _ = f.clone_estimate(b)
-        z = relative_pose(pa, pb)
-        R = np.diag([0.01**2, 0.01**2, 0.003**2])
-        hy_var = f.P[HY, HY]
-        if k % 2:
-            f.update_relative_pose(a, b, [z[0], z[1], z[2] + 0.01], R, head_yaw=True)
-        else:
-            f.update_relative_pose(a, b, z, R)
-            if k == 0:
-                assert f.P[HY, HY] == hy_var  # nothing correlates HY yet
-        f.drop_clone(a)
-        f.drop_clone(b)
-    assert f.x[HY] == pytest.approx(0.01, abs=0.002)
-    assert abs(f.x[BG]) < 2e-4
 
 
 def test_a_real_step_of_the_rate_is_taken_after_one_held_sample() -> None:

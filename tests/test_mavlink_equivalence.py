@@ -175,10 +175,16 @@ def test_estimated_tracks_follow_the_same_tunnels_all_mission(
         assert d.max() <= 2.5, d.max()
 
 
+TRUTH_KEYS = frozenset(
+    {"true_node_distance_m", "fix_error_before_m", "fix_error_after_m", "fix_false"}
+)
+"""What the scoring adds to an event from the ground truth's position."""
+
+
 def _without_truth(event: dict[str, Any]) -> dict[str, Any]:
     """An event without what the ground truth adds for scoring (the truth crosses
     MAVLink as HIL_STATE_QUATERNION, to a centimetre)."""
-    data = {k: v for k, v in event["data"].items() if k != "true_node_distance_m"}
+    data = {k: v for k, v in event["data"].items() if k not in TRUTH_KEYS}
     return {**event, "data": data}
 
 

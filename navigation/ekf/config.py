@@ -8,7 +8,6 @@ covariance.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Literal
 
 import numpy as np
@@ -19,14 +18,12 @@ from minefish.vehicle.description import (
     NominalDynamics,
     PressureSpec,
     SensorSpecs,
-    SonarSpec,
     depth_sigma_m,
 )
 from navigation.ekf.state import FloatArray
 from navigation.models import MotionParams, ProcessNoise
 
 _IMU_DEFAULTS = ImuSpec()
-_HEAD_YAW_DEFAULT = math.radians(SonarSpec().mounting_yaw_sigma_deg)
 _DEPTH_SIGMA_DEFAULT = depth_sigma_m(PressureSpec())
 
 
@@ -74,11 +71,6 @@ class InitialUncertainty(BaseModel):
             "1 sigma of the surge and sway thrust gain errors KU, KV; None: from the vehicle "
             "description's thrust and drag tolerances (NominalDynamics.thrust_gain_sigma)"
         ),
-    )
-    head_yaw_rad: float = Field(
-        _HEAD_YAW_DEFAULT,
-        ge=0,
-        description="1 sigma of the horizontal head's yaw HY (the description's mounting)",
     )
 
 
@@ -140,10 +132,7 @@ class FilterConfig(BaseModel):
     def from_sensors(cls, sensors: SensorSpecs, **overrides: Any) -> FilterConfig:
         """The defaults, with the gyro and depth noise of ``sensors`` (the vehicle
         description's nominal specifications); then ``overrides``."""
-        initial = InitialUncertainty(
-            gyro_bias_radps=sensors.imu.gyro_bias_initial,
-            head_yaw_rad=math.radians(sensors.horizontal_sonar.mounting_yaw_sigma_deg),
-        )
+        initial = InitialUncertainty(gyro_bias_radps=sensors.imu.gyro_bias_initial)
         values: dict[str, Any] = {
             "gyro_noise_density": sensors.imu.gyro_noise_density,
             "gyro_bias_walk": sensors.imu.gyro_bias_walk,
@@ -191,6 +180,5 @@ class FilterConfig(BaseModel):
             i.yaw_rate_radps,
             i.gyro_bias_radps,
             *(2 * (self.vehicle.thrust_gain_sigma() if i.thrust_gain is None else i.thrust_gain,)),
-            i.head_yaw_rad,
         )
         return np.diag(np.square(np.array(sig, dtype=np.float64)))

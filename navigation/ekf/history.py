@@ -90,7 +90,6 @@ class _RelPose(_Event):
     clone_b: int | None
     z: tuple[float, float, float]
     R: FloatArray  # (3, 3), symmetric
-    head_yaw: bool = False  # the yaw measured plus HY (a turn fitted onto the profiles)
     outcome: Outcome | None = field(default=None, init=False)
 
 

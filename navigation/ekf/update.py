@@ -21,7 +21,7 @@ from navigation.ekf.history import _EventLog, _PoseFix, _RelPose
 from navigation.ekf.results import Outcome
 from navigation.ekf.state import _POSE, FloatArray
 from navigation.errors import NavigationError, NavigationInputError
-from navigation.models import HY, N_STATE, YAW, Z, relative_pose_linearised
+from navigation.models import N_STATE, YAW, Z, relative_pose_linearised
 
 _DEPTH_COLS = [Z]  # the only column of the state a depth reading depends on
 _EYE3 = np.eye(3)
@@ -98,22 +98,14 @@ class _Updates(_EventLog):
     # -- measurements ------------------------------------------------------------------
 
     def update_relative_pose(
-        self,
-        clone_a: int,
-        clone_b: int | None,
-        z: ArrayLike,
-        R: ArrayLike,
-        *,
-        head_yaw: bool = False,
+        self, clone_a: int, clone_b: int | None, z: ArrayLike, R: ArrayLike
     ) -> Outcome:
         """Apply a relative pose between two cloned poses (or a clone and the current one).
 
         ``z`` = (dx, dy, dyaw): pose b in the frame of pose a (see
         :func:`navigation.models.relative_pose`), ``R`` its 3x3 covariance. ``clone_b``
         ``None`` means the current pose. The update is applied now: the clones are
-        static states, so nothing is gained by applying it earlier. ``head_yaw``: the
-        yaw measured is the relative yaw plus the horizontal head's yaw HY (a turn
-        fitted onto the profiling sonar's surface, :mod:`navigation.models`).
+        static states, so nothing is gained by applying it earlier.
 
         Why cloning is consistent. Scan matching measures the motion between the two
         reference times only. Both poses carry the drift accumulated up to time a,
@@ -148,9 +140,7 @@ class _Updates(_EventLog):
         R3 = _covariance3(RR, symmetric=True)
         if z3 is None or R3 is None:
             return self._count("relative_pose", Outcome.REJECTED_INVALID)
-        event = _RelPose(
-            (self._events[-1].key[0], 1, self._next_seq()), clone_a, clone_b, z3, R3, head_yaw
-        )
+        event = _RelPose((self._events[-1].key[0], 1, self._next_seq()), clone_a, clone_b, z3, R3)
         self._append(event)
         assert event.outcome is not None
         return event.outcome
@@ -292,14 +282,8 @@ class _Updates(_EventLog):
         pb = (float(flat[ib[0]]), float(flat[ib[1]]), float(flat[ib[2]]))
         h, J = relative_pose_linearised(pa, pb)  # J: the columns of pose a, then pose b
         z = event.z
-        cols = ia + ib
-        hyaw = h[2]
-        if event.head_yaw:  # h_yaw = dyaw + HY
-            hyaw = h[2] + float(flat[HY])
-            J = [[*J[0], 0.0], [*J[1], 0.0], [*J[2], 1.0]]
-            cols = [*cols, HY]
-        y = (z[0] - h[0], z[1] - h[1], wrap_angle(z[2] - hyaw))
-        return self._kalman_update(y, np.array(J), event.R, self._gate_rel, cols)
+        y = (z[0] - h[0], z[1] - h[1], wrap_angle(z[2] - h[2]))
+        return self._kalman_update(y, np.array(J), event.R, self._gate_rel, ia + ib)
 
     def _update_fix(self, event: _PoseFix) -> Outcome:
         flat: FloatArray = self._kf.x.reshape(-1)
