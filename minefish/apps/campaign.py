@@ -104,9 +104,9 @@ PERCENTILES = (5, 25, 50, 75, 95)
 
 def _percentiles(values: list[float]) -> dict[str, float]:
     """Percentiles (linear interpolation between order statistics) and the extremes."""
-    v = np.asarray(sorted(values), dtype=np.float64)
+    v = np.asarray(values, dtype=np.float64)
     out = {f"p{q}": float(np.percentile(v, q)) for q in PERCENTILES}
-    out["min"], out["max"] = float(v[0]), float(v[-1])
+    out["min"], out["max"] = float(v.min()), float(v.max())
     return out
 
 

@@ -565,8 +565,8 @@ def _outcome(
     final_dist: float,
     status: py_trees.common.Status,
     timed_out: bool,
-    speed_mps: float = 0.0,
-    rest_s: float = math.inf,
+    speed_mps: float,
+    rest_s: float,
 ) -> str:
     """The mission's outcome by the truth. Docked is strict: the agent says so, and the
     vehicle is truly within the dock tolerance of the tether, slower than
@@ -603,8 +603,8 @@ def _summarise(
     closures_false: int,
     status: py_trees.common.Status,
     wall0: float,
-    false_places: int = 0,
-    fixes: _FixScore | None = None,
+    false_places: int,
+    fixes: _FixScore,
 ) -> MissionSummary:
     if truth.last is None:
         raise HilError("the vehicle sent no ground truth: the run cannot be scored")
@@ -637,9 +637,9 @@ def _summarise(
         loop_closures_true=closures_true,
         loop_closures_false=closures_false,
         false_places=false_places,
-        fixes_scored=fixes.scored if fixes is not None else 0,
-        false_fixes=len(fixes.false) if fixes is not None else 0,
-        false_fix_list=list(fixes.false) if fixes is not None else [],
+        fixes_scored=fixes.scored,
+        false_fixes=len(fixes.false),
+        false_fix_list=list(fixes.false),
         map_matches_ground_truth=matches,
         map_match_detail=detail,
         sim_time_s=round(sim_s, 1),

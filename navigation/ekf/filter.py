@@ -295,25 +295,23 @@ class NavigationFilter(_Updates, _Cloning, _Prediction):
         last = self._last_gyro
         jump = self._gyro_jump
         self._gyro_jump = None
+        # A jump bigger than the gate is a spike (propagate with the last good reading,
+        # count the sample, remember it) unless the sample before was a jump to this
+        # same level: two in a row mean the rate truly changed (a vehicle stopped dead
+        # by a wall, a thruster cutting out), and holding the old rate would integrate
+        # a turn nobody makes.
         if (
             step is not None
             and last is not None
             and max(abs(gx - last[0]), abs(gy - last[1]), abs(gz - last[2])) > step
-        ):
-            if (
+            and not (
                 jump is not None
                 and max(abs(gx - jump[0]), abs(gy - jump[1]), abs(gz - jump[2])) <= step
-            ):
-                # Two samples in a row at the new level: the rate truly changed (a
-                # vehicle stopped dead by a wall, a thruster cutting out), not a spike;
-                # holding the old rate would integrate a turn nobody makes.
-                pass
-            else:
-                # A spike: propagate with the last good reading, count the sample, and
-                # remember it in case the next one confirms it.
-                self._gyro_jump = (gx, gy, gz)
-                gx, gy, gz = last
-                outcome = Outcome.REJECTED_GATE
+            )
+        ):
+            self._gyro_jump = (gx, gy, gz)
+            gx, gy, gz = last
+            outcome = Outcome.REJECTED_GATE
         self._last_gyro = (gx, gy, gz)
         imu = _Imu((stamp, 0, self._next_seq()), (gx, gy, gz))
         events = self._events
