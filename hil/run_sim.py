@@ -67,6 +67,7 @@ def run_metadata(
         {
             "minefish.vehicle_truth": {"json": sim.true_vehicle.model_dump_json()},
             "minefish.current": sim.current.metadata(),
+            "minefish.sensor_truth": {"json": json.dumps(sim.sensor_truth(), sort_keys=True)},
         }
         if sim is not None
         else {}

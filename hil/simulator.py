@@ -113,6 +113,14 @@ class Simulator:
             None,
         )
 
+    def sensor_truth(self) -> dict[str, float]:
+        """The sensors' drawn error terms a log records as ground truth (for scoring
+        the vehicle's own calibration; nothing on the vehicle's side reads them)."""
+        return {
+            "horizontal_head_offset_deg": math.degrees(self.horizontal_sonar.head_offset_rad),
+            "radial_head_offset_deg": math.degrees(self.radial_sonar.head_offset_rad),
+        }
+
     @property
     def step_ns(self) -> int:
         return round(self.config.substep_s * 1e9) * self.config.substeps_per_step

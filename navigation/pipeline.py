@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -45,6 +45,7 @@ from minefish.vehicle.messages import (
 from minefish.vehicle.poses import PoseHistory
 from navigation.ekf.config import FilterConfig
 from navigation.ekf.filter import NavigationFilter
+from navigation.head_calibration import HeadYawCalibration
 from navigation.models import N_STATE, YAW, X, Y, Z, relative_pose_jacobians
 from navigation.profile_map import (
     ProfileMap,
@@ -141,6 +142,7 @@ class Navigator:
         record: bool = True,
         profile_matching: bool = True,
         profile_config: ProfileMapConfig | None = None,
+        head_mounting_sigma_rad: float | None = None,
     ) -> None:
         cfg = filter_config or default_filter_config()
         x0 = np.zeros(N_STATE)
@@ -174,6 +176,15 @@ class Navigator:
             "profile_none": 0,  # too little of the turn fell on the swept surface
             "profile_unplaced": 0,  # the trail did not cover the turn
         }
+        # the horizontal head's zero on its mount (navigation.head_calibration): learnt
+        # from turns both registrations work on, applied to every beam's angle
+        if head_mounting_sigma_rad is None:
+            head_mounting_sigma_rad = math.radians(
+                VehicleDescription().sensors.horizontal_sonar.mounting_yaw_sigma_deg
+            )
+        self.head_calibration = HeadYawCalibration(
+            limit_rad=3.0 * head_mounting_sigma_rad if self.profile_matching else 0.0
+        )
 
     @classmethod
     def for_vehicle(
@@ -190,8 +201,11 @@ class Navigator:
         config = FilterConfig.from_sensors(
             description.sensors, thruster_model=True, vehicle=description.dynamics
         )
-        noise = description.sensors.horizontal_sonar.range_noise_m
-        return cls(initial_pose, filter_config=config, sonar_range_noise_m=noise, **options)
+        sonar = description.sensors.horizontal_sonar
+        options.setdefault("head_mounting_sigma_rad", math.radians(sonar.mounting_yaw_sigma_deg))
+        return cls(
+            initial_pose, filter_config=config, sonar_range_noise_m=sonar.range_noise_m, **options
+        )
 
     def handle(self, msg: object) -> Scan | None:
         """Feed one message; the completed horizontal-sonar turn, if this beam ended one."""
@@ -222,6 +236,9 @@ class Navigator:
             if nav.stamp_ns is None:
                 return None
             p = nav.pose()
+            head = self.head_calibration.estimate_rad
+            if head != 0.0:
+                msg = replace(msg, angle_rad=msg.angle_rad + head)
             scan = self.assembler.add_beam(msg, (p.x, p.y, p.yaw))
             if scan is not None:
                 self._register(scan)
@@ -261,6 +278,7 @@ class Navigator:
         nav = self.nav
         matcher = self.matcher
         outcomes = self._outcomes
+        turned = 0.0
         usable = scan.points.shape[0] >= matcher.config.min_points
         ids = nav.clone_ids
         window = [t for t in self._window if t.clone in ids]
@@ -288,9 +306,16 @@ class Navigator:
             cov = self._scale * _inconsistency(
                 result.rms_m, self._noise_m, self._exponent
             ) * result.covariance + self._placement_covariance(window, result)
+            pair = (
+                self._register_profiles(scan, window[-1].scan, count=False)
+                if planar_fits and self.head_calibration.wants_pair()
+                else None
+            )
             out = nav.update_relative_pose(window[-1].clone, new, result.pose, cov)
             outcomes[str(out)] = outcomes.get(str(out), 0) + 1
             self._registrations["planar"] += 1
+            if pair is not None and str(out) == "accepted":
+                turned = self.head_calibration.add_pair(float(pair[0][2]), float(result.pose[2]))
         elif isinstance(result, Registration):
             outcomes["no_clone_of_target"] = outcomes.get("no_clone_of_target", 0) + 1
         if new >= 0:
@@ -298,6 +323,10 @@ class Navigator:
             keep = max(1, min(self._map_turns, nav.config.max_clones - 1))
             while len(window) > keep:
                 nav.drop_clone(window.pop(0).clone)
+        if turned != 0.0:
+            # the next turn is assembled with the new correction: the map's turns are
+            # turned with it, so the next planar fit sees one head, not two
+            window = [_Turn(turn_scan(t.scan, turned), t.clone) for t in window]
         self._window = window
 
     def _advance_odometry(self, before: Any) -> None:
@@ -339,11 +368,13 @@ class Navigator:
         self._radial_pending = keep
 
     def _register_profiles(
-        self, scan: Scan, anchor_scan: Scan
+        self, scan: Scan, anchor_scan: Scan, *, count: bool = True
     ) -> tuple[FloatArray, FloatArray] | None:
         """``T_anchor_new`` and its covariance from registering ``scan`` in 3-D onto the
         swept surface (:func:`~navigation.profile_map.register_to_profiles`), in the
-        odometry frame the surface was placed in; None when it cannot be had."""
+        odometry frame the surface was placed in; None when it cannot be had. With
+        ``count=False`` (a fit for the head's calibration only) the registration
+        counters are left alone."""
         trail = self._trail
         ends = trail.poses_at(
             np.array([anchor_scan.reference_ns, scan.reference_ns], dtype=np.int64)
@@ -353,14 +384,15 @@ class Navigator:
         anchor, guess = ends[0, [0, 1, 3]], ends[1, [0, 1, 3]]
         cand = scan_candidates(scan, trail)
         if cand is None:
-            self._registrations["profile_unplaced"] += 1
+            self._registrations["profile_unplaced"] += int(count)
             return None
         reg: ProfileRegistration | None = register_to_profiles(cand, self.profiles, guess)
         if reg is None:
-            self._registrations["profile_none"] += 1
+            self._registrations["profile_none"] += int(count)
             return None
-        self._registrations["profile"] += 1
-        self._registrations["profile_degenerate"] += int(reg.degenerate)
+        if count:
+            self._registrations["profile"] += 1
+            self._registrations["profile_degenerate"] += int(reg.degenerate)
         c, s = math.cos(float(anchor[2])), math.sin(float(anchor[2]))
         rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         z = relative_pose(anchor, reg.pose)
@@ -418,6 +450,7 @@ class Navigator:
                 "rings_unplaced": self.profiles.rings_unplaced,
             },
             "numerical_faults": nav.numerical_faults,
+            "head_calibration": self.head_calibration.counts(),
         }
 
 
@@ -433,6 +466,7 @@ def run_navigation(
     sonar_range_noise_m: float = 0.05,
     inconsistency_exponent: float = 0.0,
     profile_matching: bool = True,
+    head_mounting_sigma_rad: float | None = None,
 ) -> NavigationTrack:
     """Run the pipeline (module docstring) from ``initial_pose`` = (x, y, z, yaw), the
     tether's surveyed position and the heading the vehicle is lowered with."""
@@ -446,11 +480,22 @@ def run_navigation(
         sonar_range_noise_m=sonar_range_noise_m,
         inconsistency_exponent=inconsistency_exponent,
         profile_matching=profile_matching,
+        head_mounting_sigma_rad=head_mounting_sigma_rad,
     )
     for msg in messages:
         navigator.handle(msg)
     navigator.track.counts = navigator.counts()
     return navigator.track
+
+
+def turn_scan(scan: Scan, angle_rad: float) -> Scan:
+    """``scan`` as the head would have given it with its zero ``angle_rad`` further on:
+    the head angles advanced and the points turned about the reference frame's origin
+    (exact at the reference beam; a beam taken seconds away, a metre or two off, lands
+    within a centimetre for the fraction of a degree a calibration step is)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    pts = scan.points @ np.array([[c, s], [-s, c]])
+    return replace(scan, points=pts, head_angles_rad=scan.head_angles_rad + angle_rad)
 
 
 def _inconsistency(rms_m: float, noise_m: float, exponent: float) -> float:

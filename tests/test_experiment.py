@@ -157,7 +157,7 @@ def test_both_placements_side_by_side(
         )
     evaluated = evaluate_log(rec / "reference.mcap")["filter"]
     for k, v in evaluated.items():
-        if k != "counts":
+        if k not in ("counts", "head_calibration"):  # the figures, not the counters
             assert nav["reference"][k] == v, k
     for name in ("fig5_roc.png", "fig7_metrics.png", "scan_context.png"):
         assert (out / "filter" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name

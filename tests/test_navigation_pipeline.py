@@ -37,6 +37,10 @@ def test_writes_the_figures_for_both_estimators(evaluated: tuple[Path, dict[str,
         for k in KEYS:
             assert nav[name][k] is not None, (name, k)
     assert nav["filter"]["distance_travelled_m"] > 80.0
+    # the head's calibration scored against the offset the log records (none: ideal)
+    cal = nav["filter"]["head_calibration"]
+    assert cal["truth_deg"] == 0.0
+    assert abs(cal["error_deg"]) < 0.1
     for name in ("trajectory.png", "errors.png"):
         assert (out / "eval" / name).read_bytes()[:4] == b"\x89PNG"
     for name in ("filter.tum", "dead_reckoning.tum", "ground_truth.tum"):

@@ -20,7 +20,7 @@ from autonomy.localisation import DOCK_SHIFTS, Localisation
 from autonomy.sensing import Sensing
 from autonomy.state import NS, MissionState, Status
 from minefish.vehicle.geometry import compose, relative_pose
-from navigation.models import YAW, U, V, X, Y, Z
+from navigation.models import YAW, U, V, W, X, Y, Z
 
 
 class Docking:
@@ -132,7 +132,9 @@ class Docking:
             x = nav.x.reshape(-1)
             d = math.hypot(float(x[X]) - tx, float(x[Y]) - ty)
             dz = abs(float(x[Z]) - float(t.xyz[2]))
-            speed = math.hypot(float(x[U]), float(x[V]))
+            # at rest in all three axes: a vehicle still rising to the tether's depth
+            # has not settled on it however still it holds across
+            speed = math.sqrt(float(x[U]) ** 2 + float(x[V]) ** 2 + float(x[W]) ** 2)
             if d < 0.5 * tolerance_m and dz < 0.5 * tolerance_m and speed < 0.05:
                 if self._settle_from is None:
                     self._settle_from = state.stamp_ns

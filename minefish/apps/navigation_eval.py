@@ -416,7 +416,28 @@ def evaluate_log(log: Path, *, filter_config: FilterConfig | None = None) -> dic
         metrics = trajectory_metrics(t, xyz, yaw, gt_t, gt_xyz, gt_yaw, cov)
         result[name] = {**metrics, "counts": track.counts}
         result["_tracks"][name] = track
+    result["filter"]["head_calibration"] = _head_calibration_score(
+        log, result["filter"]["counts"].get("head_calibration")
+    )
     return result
+
+
+def _head_calibration_score(log: Path, counts: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The horizontal head's mounting yaw as the navigator learnt it beside the one the
+    simulator drew (the log's ``minefish.sensor_truth``; None for a log without it)."""
+    import json
+
+    from hil.log.mcap_log import read_metadata
+
+    if counts is None:
+        return None
+    truth = read_metadata(log).get("minefish.sensor_truth")
+    out: dict[str, Any] = {"estimate_deg": counts["estimate_deg"], "pairs": counts["pairs"]}
+    if truth is not None:
+        true_deg = float(json.loads(truth["json"])["horizontal_head_offset_deg"])
+        out["truth_deg"] = true_deg
+        out["error_deg"] = counts["estimate_deg"] - true_deg
+    return out
 
 
 def write_evaluation(log: Path, out_dir: Path, *, thruster_model: bool = True) -> dict[str, Any]:

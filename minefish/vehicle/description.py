@@ -118,6 +118,15 @@ class SonarSpec(_Spec):
     beam_width_deg: float = Field(2.0, ge=0, le=30, description="in the scan plane")
     beam_height_deg: float = Field(25.0, ge=0, le=60, description="across the scan plane")
     range_noise_m: float = Field(0.05, ge=0)
+    mounting_yaw_sigma_deg: float = Field(
+        1.0,
+        ge=0,
+        le=10,
+        description=(
+            "1 sigma of the head's zero on its mount against the hull's axis, uncalibrated "
+            "(a head bolted to a bracket by hand: a degree)"
+        ),
+    )
 
     @property
     def beams_per_turn(self) -> int:
