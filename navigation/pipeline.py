@@ -16,6 +16,8 @@ commands, horizontal-sonar beams) through :class:`~navigation.ekf.filter.Navigat
   integrated, never moved by an update); where the planar registration's residuals show
   the tunnel is not the same at both heights (a cave), the turn is registered in 3-D
   onto that swept surface instead (:mod:`navigation.profile_map`).
+* the horizontal head's yaw on its mount is calibrated from turns both registrations
+  work on and turns every beam's angle (:mod:`navigation.head_calibration`).
 
 With ``scan_matching=False`` the same filter runs on IMU, depth and tilt alone: the dead
 reckoning the scan matching is measured against. Ground truth is never read here;

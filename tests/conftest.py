@@ -24,7 +24,19 @@ class BackgroundRun:
     def __init__(self, mission: Path, out: Path) -> None:
         self.out = out
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "minefish", "-q", "run", str(mission), "--out", str(out)],
+            # the ideal profile: the regression baseline the in-process runs compare with
+            [
+                sys.executable,
+                "-m",
+                "minefish",
+                "-q",
+                "run",
+                str(mission),
+                "--profile",
+                "ideal",
+                "--out",
+                str(out),
+            ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,

@@ -166,7 +166,10 @@ def test_cli_simulate_and_world_show(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert png.read_bytes()[:4] == b"\x89PNG"
     cfg = tmp_path / "sim.yaml"
-    cfg.write_text("sensors:\n  horizontal_sonar:\n    faults:\n      outages: [[0, 1000]]\n")
+    # the ideal profile's IMU: exactly one sample per ms, no latency or jitter to lose one
+    cfg.write_text(
+        "profile: ideal\nsensors:\n  horizontal_sonar:\n    faults:\n      outages: [[0, 1000]]\n"
+    )
     r = run_cli(
         "simulate", str(spec), "--out", str(out), "--max-sim-time", "10", "--config", str(cfg)
     )

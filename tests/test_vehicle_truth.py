@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from pydantic import BaseModel, ValidationError
 
-from hil.profiles import PROFILES, profile_settings
+from hil.profiles import COMMAND_PROFILE, PROFILES, profile_settings
 from hil.simulator import Simulator, SimulatorConfig
 from hil.vehicle import Vehicle, VehicleConfig, VehicleState
 from hil.vehicle_truth import VehicleVariation, true_vehicle
@@ -212,6 +212,13 @@ def test_a_mission_file_names_its_profile_and_the_command_line_replaces_it(tmp_p
     assert swapped.simulator.variation.mass_fraction == 0.02  # the file's own setting
     assert swapped.simulator.variation.drag_fraction == 0.3  # the new profile's
     assert loaded.with_profile(None) is loaded
+    # the commands: the file's profile stands unless --profile replaces it ...
+    assert loaded.with_command_profile(None) is loaded
+    assert loaded.with_command_profile("ideal").simulator.profile == "ideal"
+    # ... and a mission that names none runs under the commands' default, realistic
+    plain = load_mission(MISSIONS / "short_loop.yaml")
+    assert plain.simulator.profile == "ideal"  # the library's regression baseline
+    assert plain.with_command_profile(None).simulator.profile == COMMAND_PROFILE == "realistic"
     bad = tmp_path / "bad.yaml"
     bad.write_text("profile: gentle\n")
     mission.write_text(mission.read_text().replace("sim.yaml", "bad.yaml"))
@@ -307,3 +314,16 @@ def test_simulate_takes_a_profile_over_its_config_file(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as refused:  # argparse refuses it, naming the choices
         main([*argv, "--profile", "gentle"])
     assert refused.value.code == 2
+    # the file's own profile without --profile; neither: the commands' default
+    for config, expected in ((["--config", str(cfg)], "realistic"), ([], COMMAND_PROFILE)):
+        assert main([*argv, *config]) == 0
+        recorded = SimulatorConfig.model_validate_json(
+            read_metadata(out)["minefish.simulator_config"]["json"]
+        )
+        assert recorded.profile == expected
+    cfg.write_text("profile: harsh\n")
+    assert main([*argv, "--config", str(cfg)]) == 0
+    recorded = SimulatorConfig.model_validate_json(
+        read_metadata(out)["minefish.simulator_config"]["json"]
+    )
+    assert recorded.profile == "harsh"

@@ -29,11 +29,24 @@ from pydantic import BaseModel
 from minefish.core.errors import InvalidInputError
 from minefish.core.yamlio import read_yaml
 
-__all__ = ["DEFAULT_PROFILE", "PROFILES", "ProfileName", "profile_settings", "resolve"]
+__all__ = [
+    "COMMAND_PROFILE",
+    "DEFAULT_PROFILE",
+    "PROFILES",
+    "ProfileName",
+    "profile_settings",
+    "resolve",
+]
 
 ProfileName = Literal["ideal", "realistic", "harsh"]
 PROFILES: tuple[ProfileName, ...] = ("ideal", "realistic", "harsh")
 DEFAULT_PROFILE: ProfileName = "ideal"
+"""A ``SimulatorConfig`` built in code without a profile: the regression baseline the
+tests and golden logs hold the stack to."""
+COMMAND_PROFILE: ProfileName = "realistic"
+"""What ``minefish run``, ``simulate``, ``campaign``, ``bench navigation``,
+``experiment`` and ``scenario two-runs`` simulate when neither ``--profile`` nor the
+mission's or simulator file's settings name a profile: the water a vehicle meets."""
 _DIR = Path(__file__).parent
 
 

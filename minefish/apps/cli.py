@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hil.profiles import COMMAND_PROFILE
 from minefish import __version__
 
 if TYPE_CHECKING:
@@ -290,7 +291,8 @@ def _add_profile(parser: argparse.ArgumentParser) -> None:
         choices=["ideal", "realistic", "harsh"],
         help=(
             "simulator profile: how far the simulated vehicle and its sensors are from "
-            "the ideal (default: the mission's or simulator file's, else ideal)"
+            "the ideal (default: the mission's or simulator file's, else realistic; "
+            "ideal is the first release's, kept for regression)"
         ),
     )
 
@@ -347,7 +349,7 @@ def _cmd_simulate(args: argparse.Namespace, progress: Progress) -> int:
             seed=args.seed if args.seed is not None else 0,
             world=scenario_world,
             max_sim_time_s=args.max_sim_time,
-            profile=args.profile or "ideal",
+            profile=args.profile or COMMAND_PROFILE,
             progress=progress,
         )
         for name, run in result.items():
@@ -359,19 +361,18 @@ def _cmd_simulate(args: argparse.Namespace, progress: Progress) -> int:
     if args.world is None:
         raise InvalidInputError("give a world spec (WORLD.yaml) or --scenario", field="world")
     from hil.run_sim import STUCK_AFTER_S, simulate
+    from hil.simulator import SimulatorConfig
     from hil.world.spec import load_world
+    from minefish.core.yamlio import load_yaml_model, read_yaml
 
-    config = None
-    if args.config is not None or args.profile is not None:
-        from hil.simulator import SimulatorConfig
-        from minefish.core.yamlio import load_yaml_model
-
-        profile = None if args.profile is None else {"profile": args.profile}
-        config = (
-            SimulatorConfig.model_validate(profile)
-            if args.config is None
-            else load_yaml_model(args.config, SimulatorConfig, profile)
-        )
+    profile = {"profile": args.profile or COMMAND_PROFILE}
+    if args.config is None:
+        config = SimulatorConfig.model_validate(profile)
+    else:
+        data = read_yaml(args.config)[0]
+        if args.profile is None and isinstance(data, dict) and "profile" in data:
+            profile = {}  # the file's own profile
+        config = load_yaml_model(args.config, SimulatorConfig, profile)
     world = load_world(args.world, args.seed)
     route: str | list[str] = (
         "auto" if args.route == "auto" else [r.strip() for r in args.route.split(",") if r.strip()]
@@ -456,7 +457,7 @@ def _cmd_experiment_slide_images(args: argparse.Namespace, progress: Progress) -
         world=world,
         seed=args.seed,
         max_sim_time_s=args.max_sim_time,
-        profile=args.profile or "ideal",
+        profile=args.profile or COMMAND_PROFILE,
         placement=args.placement,
         progress=progress,
     )
@@ -469,7 +470,7 @@ def _cmd_bench_navigation(args: argparse.Namespace, progress: Progress) -> int:
 
     figures = run_navigation_bench(
         quick=args.quick,
-        profile=args.profile or "ideal",
+        profile=args.profile or COMMAND_PROFILE,
         seed_base=args.seed_base,
         progress=progress,
     )
@@ -495,7 +496,7 @@ def _mission(path: Path | None) -> LoadedMission:
 def _cmd_run(args: argparse.Namespace, progress: Progress) -> int:
     from minefish.apps.run import run_mission
 
-    loaded = _mission(args.mission).with_profile(args.profile)
+    loaded = _mission(args.mission).with_command_profile(args.profile)
     if args.seed is not None:
         loaded = loaded.with_seed(args.seed, world=True)
     summary = run_mission(loaded, args.out, progress=progress)
@@ -513,7 +514,7 @@ def _cmd_run(args: argparse.Namespace, progress: Progress) -> int:
 def _cmd_campaign(args: argparse.Namespace, progress: Progress) -> int:
     from minefish.apps.campaign import format_table, parse_seeds, run_campaign
 
-    loaded = _mission(args.mission).with_profile(args.profile)
+    loaded = _mission(args.mission).with_command_profile(args.profile)
     seeds = parse_seeds(args.seeds)
     body = run_campaign(loaded, seeds, args.out, jobs=args.jobs, progress=progress)
     print(format_table(body))

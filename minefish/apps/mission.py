@@ -260,6 +260,15 @@ class LoadedMission:
             raise validation_error(exc, source, None, MissionError) from exc
         return dataclasses.replace(self, simulator=simulator)
 
+    def with_command_profile(self, profile: str | None) -> LoadedMission:
+        """``--profile`` when given, else the mission's own simulator profile when its
+        settings name one, else the commands' default (:data:`~hil.profiles.COMMAND_PROFILE`)."""
+        from hil.profiles import COMMAND_PROFILE
+
+        if profile is None and "profile" in self.simulator_settings:
+            return self
+        return self.with_profile(profile or COMMAND_PROFILE)
+
     def effective_mission_dict(self) -> dict[str, Any]:
         """The full effective mission, defaults filled, as JSON-able data.
 
