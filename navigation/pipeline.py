@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from minefish.vehicle.description import VehicleDescription
+from minefish.vehicle.description import SonarSpec, VehicleDescription
 from minefish.vehicle.geometry import relative_pose
 from minefish.vehicle.messages import (
     DepthSample,
@@ -181,9 +181,7 @@ class Navigator:
         # the horizontal head's zero on its mount (navigation.head_calibration): learnt
         # from turns both registrations work on, applied to every beam's angle
         if head_mounting_sigma_rad is None:
-            head_mounting_sigma_rad = math.radians(
-                VehicleDescription().sensors.horizontal_sonar.mounting_yaw_sigma_deg
-            )
+            head_mounting_sigma_rad = math.radians(SonarSpec().mounting_yaw_sigma_deg)
         self.head_calibration = HeadYawCalibration(
             limit_rad=3.0 * head_mounting_sigma_rad if self.profile_matching else 0.0
         )

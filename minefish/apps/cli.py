@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hil.profiles import COMMAND_PROFILE
+from hil.profiles import COMMAND_PROFILE, PROFILES
 from minefish import __version__
 
 if TYPE_CHECKING:
@@ -288,7 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_profile(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--profile",
-        choices=["ideal", "realistic", "harsh"],
+        choices=PROFILES,
         help=(
             "simulator profile: how far the simulated vehicle and its sensors are from "
             "the ideal (default: the mission's or simulator file's, else realistic; "
@@ -363,16 +363,15 @@ def _cmd_simulate(args: argparse.Namespace, progress: Progress) -> int:
     from hil.run_sim import STUCK_AFTER_S, simulate
     from hil.simulator import SimulatorConfig
     from hil.world.spec import load_world
-    from minefish.core.yamlio import load_yaml_model, read_yaml
+    from minefish.core.yamlio import load_yaml_model
 
-    profile = {"profile": args.profile or COMMAND_PROFILE}
+    given = None if args.profile is None else {"profile": args.profile}
     if args.config is None:
-        config = SimulatorConfig.model_validate(profile)
-    else:
-        data = read_yaml(args.config)[0]
-        if args.profile is None and isinstance(data, dict) and "profile" in data:
-            profile = {}  # the file's own profile
-        config = load_yaml_model(args.config, SimulatorConfig, profile)
+        config = SimulatorConfig.model_validate(given or {"profile": COMMAND_PROFILE})
+    else:  # the file's own profile stands unless --profile replaces it
+        config = load_yaml_model(
+            args.config, SimulatorConfig, given, defaults={"profile": COMMAND_PROFILE}
+        )
     world = load_world(args.world, args.seed)
     route: str | list[str] = (
         "auto" if args.route == "auto" else [r.strip() for r in args.route.split(",") if r.strip()]

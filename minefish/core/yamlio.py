@@ -93,16 +93,23 @@ def validation_error(
     return error_class(msg, source=source, field=where, value=value)
 
 
-def load_yaml_model(path: str | Path, model: type[M], overrides: dict[str, Any] | None = None) -> M:
+def load_yaml_model(
+    path: str | Path,
+    model: type[M],
+    overrides: dict[str, Any] | None = None,
+    *,
+    defaults: dict[str, Any] | None = None,
+) -> M:
     """Parse and validate a YAML file against ``model``; ``overrides`` replace top-level
-    keys of the file (a command-line option over the file's setting)."""
+    keys of the file (a command-line option over the file's setting), ``defaults`` fill
+    top-level keys the file leaves out (a command's default under the file's setting)."""
     data, node, _ = read_yaml(path)
     if data is None:
         raise InvalidInputError("file is empty", source=str(path))
-    if overrides:
+    if overrides or defaults:
         if not isinstance(data, dict):
             raise InvalidInputError("expected a mapping of settings", source=str(path))
-        data = {**data, **overrides}
+        data = {**(defaults or {}), **data, **(overrides or {})}
     try:
         return model.model_validate(data)
     except ValidationError as exc:
