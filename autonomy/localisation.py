@@ -195,19 +195,30 @@ class Localisation:
         """Register the survey onto the place's stored one (or take ``registration``,
         made already) and fix the pose with it; returns the registration (or None when
         it failed)."""
+        return self.relocalise_outcome(node, arrival, shifts, registration)[0]
+
+    def relocalise_outcome(
+        self,
+        node: int,
+        arrival: Arrival,
+        shifts: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),),
+        registration: Any = None,
+    ) -> tuple[Any, object]:
+        """:meth:`relocalise_at`, with what the filter made of the fix beside the
+        registration (``"accepted"``, a rejection, or None when nothing registered)."""
         state = self._state
         reg = self.register_to(node, arrival, shifts) if registration is None else registration
         n = state.map.nodes[node]
         if isinstance(reg, NoRegistration) or not reg.converged or reg.inlier_fraction < 0.5:
             state.counts["relocalisations_rejected"] += 1
-            return None
+            return None, None
         assert n.scan_pose is not None
         z = compose(n.scan_pose, reg.pose)
         outcome = self.update_pose(z, self.fix_covariance(n.covariance_xy_yaw, reg.covariance))
         if outcome == "accepted":
             state.registered_at = node
         self.record_fix(arrival.stamp_ns, outcome, f"at place {node}", node=node)
-        return reg
+        return reg, outcome
 
     def record_fix(self, stamp_ns: int, outcome: object, where: str, **data: Any) -> None:
         """Count and log what became of a relocalisation's pose fix."""

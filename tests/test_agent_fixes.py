@@ -603,3 +603,61 @@ def test_a_pose_fix_the_filter_takes_moves_the_sonar_picture_with_it() -> None:
     before = agent.sonar.points_world().copy()
     assert agent.localisation.update_pose(far, np.diag([0.01, 0.01, 1e-4])) != "accepted"
     np.testing.assert_array_equal(agent.sonar.points_world(), before)
+
+
+def test_a_docking_survey_the_filter_refuses_is_not_the_tether_until_another_agrees() -> None:
+    """The docking survey registers onto the tether's from the grid of guesses, 3 m
+    across from an estimate that is sure to 0.1 m: the filter refuses the fix. Docking
+    on that match has declared a vehicle home metres from its tether, so the attempt
+    fails and the vehicle surveys again further on; a survey from the same spot
+    confirms nothing, one from 1.5 m further along placing the tether at the same point
+    (the estimate, not the match, was wrong) is believed, and the approach is servoed
+    there in the estimate's frame."""
+    from autonomy.control import Hold
+    from autonomy.pilot import Arrival
+    from navigation.models import X, Y
+
+    agent = agent_at_start()
+    walls = _dead_end_walls()
+    _surveyed_place(agent, walls)
+    nav = agent.navigator.nav
+    docking = agent.docking
+    taken: list[Any] = []
+    pilot = agent.state.pilot
+    pilot.tick = lambda sensed: Hold()  # type: ignore[method-assign,assignment]
+    pilot.take = lambda *a, **k: taken.append(a)  # type: ignore[method-assign]
+    docking._sensing.sense = lambda: None  # type: ignore[method-assign,assignment,return-value]
+
+    def survey_from(truth_x: float) -> Status:
+        x = nav._kf.x.copy()
+        x[X, 0], x[Y, 0] = truth_x, 3.0  # the estimate: 3 m across the truth
+        nav._kf.x = x
+        estimate = np.array([truth_x, 3.0, 0.0])
+        pilot.arrival = Arrival(
+            kind="dead_end",
+            stamp_ns=20_000_000,
+            xyz=np.array([truth_x, 3.0, -5.0]),
+            covariance_xy_yaw=np.diag([0.01, 0.01, 1e-4]),
+            headings_rad=[np.pi],
+            arrived_heading_rad=np.pi,
+            scan_points=walls - np.array([truth_x, 0.0]),
+            scan_pose=estimate,
+            path_xy=np.zeros((0, 2)),
+        )
+        return docking.find(max_attempts=4)
+
+    docking.begin()
+    assert survey_from(-2.0) == Status.RUNNING
+    assert docking.phase == "survey"
+    assert len(taken) == 1  # on along the tunnel, again
+    kinds = [e.kind for e in agent.state.events]
+    assert "dock_failed" in kinds
+    assert "dock_target" not in kinds
+    assert survey_from(-2.0) == Status.RUNNING  # the same view twice: not a second look
+    assert docking.phase == "survey"
+    assert survey_from(-3.5) == Status.SUCCESS
+    assert docking.phase == "approach"
+    assert "dock_confirmed" in [e.kind for e in agent.state.events]
+    # the tether where the estimate puts it: 3 m across, as the estimate is
+    assert docking._target[0] == pytest.approx(0.0, abs=0.15)
+    assert docking._target[1] == pytest.approx(3.0, abs=0.15)

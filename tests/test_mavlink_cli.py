@@ -83,6 +83,7 @@ def test_bench_hil_quick_prints_and_writes_its_figures(
     assert "real time" in text
     assert "p95" in text
     r = json.loads(path.read_text())
+    assert r["profile"] == "realistic"  # the benchmarks' default, as every command's
     ls = r["lockstep"]
     assert ls["steps"] == 600
     assert ls["realtime_factor"] > 1.0

@@ -225,4 +225,5 @@ def test_bench_sim_quick_reports_its_figures(tmp_path: Path) -> None:
     data = json.loads(out.read_text())
     for key in ("rays_per_second", "realtime_factor", "world_build_s", "peak_memory_mb"):
         assert data[key] > 0, key
+    assert data["profile"] == "realistic"  # the benchmarks' default, as every command's
     assert "sim time / wall time" in r.stdout

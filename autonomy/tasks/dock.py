@@ -18,9 +18,15 @@ import numpy as np
 from autonomy.control import GoTo, Hold
 from autonomy.localisation import DOCK_SHIFTS, Localisation
 from autonomy.sensing import Sensing
-from autonomy.state import NS, MissionState, Status
+from autonomy.state import NS, FloatArray, MissionState, Status
 from minefish.vehicle.geometry import compose, relative_pose
 from navigation.models import YAW, U, V, W, X, Y, Z
+
+CONFIRM_M = 0.5
+"""Two docking surveys the filter refused are believed when they place the tether this
+close together ..."""
+CONFIRM_APART_M = 1.0
+"""... from spots at least this far apart (the same view twice confirms nothing)."""
 
 
 class Docking:
@@ -40,6 +46,8 @@ class Docking:
         self._attempts = 0
         self._deadline = 0
         self._settle_from: int | None = None
+        self._unconfirmed: tuple[FloatArray, FloatArray] | None = None
+        """Where a survey the filter refused placed the tether, and where it was taken."""
         self.docked = False
 
     def begin(self) -> None:
@@ -69,18 +77,52 @@ class Docking:
             if arrival is None:
                 return Status.RUNNING
             pilot.arrival = None
-            reg = loc.relocalise_at(tether, arrival, DOCK_SHIFTS)
+            reg, outcome = loc.relocalise_outcome(tether, arrival, DOCK_SHIFTS)
             if reg is None:
                 # the estimate may be further off than the fixed grid reaches (after a
                 # long mission, metres across a tunnel the vehicle is truly in): search
                 # the estimate's own 3-sigma region before giving the attempt up
                 wide = loc.covariance_shifts()
                 if wide:
-                    reg = loc.relocalise_at(tether, arrival, wide)
+                    reg, outcome = loc.relocalise_outcome(tether, arrival, wide)
+            x = nav.x.reshape(-1)  # after the fix, when the filter took it
+            here = np.array([float(x[X]), float(x[Y]), float(x[YAW])])
+            placed = None
+            if reg is not None and t.scan_pose is not None:
+                # The tether point found with the sonar: the survey registered onto the
+                # turn taken at the tether before undocking puts the tether at -R'(t) in
+                # the vehicle's frame.
+                placed = compose(here, relative_pose(reg.pose, np.zeros(3)))[:2]
+            reason = "the tether was not found with the sonar"
+            if placed is not None and outcome != "accepted":
+                # A registration the filter refuses (the fix lies outside the estimate's
+                # own 3-sigma) is a survey that looks like the tether's from a place the
+                # vehicle cannot be - or an estimate gone wrong. One such match is not
+                # the tether: docking on it has declared a vehicle home metres from its
+                # tether. It is believed only when a survey from another spot places the
+                # tether at the same point.
+                seen = self._unconfirmed
+                if (
+                    seen is not None
+                    and math.dist(seen[0], placed) <= CONFIRM_M
+                    and math.dist(seen[1], here[:2]) >= CONFIRM_APART_M
+                ):
+                    state.log(
+                        state.stamp_ns,
+                        "dock_confirmed",
+                        "two surveys place the tether at the same point against the estimate",
+                        apart_m=round(math.dist(seen[1], here[:2]), 2),
+                    )
+                else:
+                    self._unconfirmed = (placed, here[:2].copy())
+                    reg = None
+                    reason = (
+                        f"the sonar's match of the tether disagrees with the estimate ({outcome})"
+                    )
             if reg is None:
                 # the sonar does not see the tether's surroundings here: this is not the
                 # tether (or not yet); survey again, then give up
-                state.log(state.stamp_ns, "dock_failed", "the tether was not found with the sonar")
+                state.log(state.stamp_ns, "dock_failed", reason)
                 if self._attempts >= max_attempts:
                     return Status.FAILURE
                 self._attempts += 1
@@ -88,21 +130,14 @@ class Docking:
                 # in (toward the tether, which hangs where the tunnel ends; the map's
                 # tether position is no better than the estimate that failed) and survey
                 # where the pilot stops, close enough for the sonar to find it.
-                here = np.array([float(x[X]), float(x[Y])])
-                pilot.take(float(x[YAW]), here, quiet_m=0.0)
+                pilot.take(float(x[YAW]), here[:2].copy(), quiet_m=0.0)
                 return Status.RUNNING
-            # The tether point found with the sonar: the survey registered onto the turn
-            # taken at the tether before undocking puts the tether at -R'(t) in the
-            # vehicle's frame. The approach is servoed to that point as placed by the
-            # current estimate (good to centimetres over the few metres left), so a
+            # The approach is servoed to the tether point as the estimate placed it when
+            # the survey was taken (good to centimetres over the few metres left), so a
             # map position a little off does not move the docking point.
             self._target = (float(t.xyz[0]), float(t.xyz[1]))
-            if reg is not None and t.scan_pose is not None:
-                x = nav.x.reshape(-1)
-                here = np.array([float(x[X]), float(x[Y]), float(x[YAW])])
-                tether_in_body = relative_pose(reg.pose, np.zeros(3))
-                target = compose(here, tether_in_body)
-                self._target = (float(target[0]), float(target[1]))
+            if placed is not None:
+                self._target = (float(placed[0]), float(placed[1]))
             state.log(
                 state.stamp_ns,
                 "dock_target",

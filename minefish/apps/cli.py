@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         help="vehicle and sensor settings (YAML: substep_s, vehicle, sensors)",
     )
-    _add_profile(simulate)
+    add_profile_option(simulate)
     simulate.set_defaults(func=_cmd_simulate)
 
     world = sub.add_parser("world", help="world specs")
@@ -132,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim_bench.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     sim_bench.add_argument("--quick", action="store_true", help="a small world, for a smoke test")
+    add_profile_option(sim_bench)
     sim_bench.set_defaults(func=_cmd_bench_sim)
 
     ext_bench = bench_sub.add_parser(
@@ -160,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     nav_bench.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     nav_bench.add_argument("--quick", action="store_true", help="one short run, for a smoke test")
-    _add_profile(nav_bench)
+    add_profile_option(nav_bench)
     nav_bench.add_argument(
         "--seed-base",
         type=int,
@@ -199,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
             "(results.json placement.<name>; the filter's PNGs in DIR/filter)"
         ),
     )
-    _add_profile(slide)
+    add_profile_option(slide)
     slide.set_defaults(func=_cmd_experiment_slide_images)
 
     ev = sub.add_parser("eval", help="score a component over a recorded run")
@@ -238,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--seed", type=int, help="override the mission's seed (the run's noise and the world's)"
     )
-    _add_profile(run)
+    add_profile_option(run)
     run.set_defaults(func=_cmd_run)
 
     campaign = sub.add_parser(
@@ -256,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     campaign.add_argument("--out", type=Path, required=True, help="output directory")
     campaign.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
-    _add_profile(campaign)
+    add_profile_option(campaign)
     campaign.set_defaults(func=_cmd_campaign)
 
     tree = sub.add_parser("tree", help="print a mission's behaviour tree (and render it)")
@@ -285,7 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _add_profile(parser: argparse.ArgumentParser) -> None:
+def add_profile_option(parser: argparse.ArgumentParser) -> None:
+    """``--profile NAME`` on a command that simulates (its handler applies the default)."""
     parser.add_argument(
         "--profile",
         choices=PROFILES,
@@ -418,7 +420,8 @@ def _cmd_world_show(args: argparse.Namespace, progress: Progress) -> int:
 def _cmd_bench_sim(args: argparse.Namespace, progress: Progress) -> int:
     from minefish.apps.sim_bench import format_sim_table, run_sim_bench
 
-    return _report(args, run_sim_bench(quick=args.quick, progress=progress), format_sim_table)
+    result = run_sim_bench(quick=args.quick, profile=args.profile, progress=progress)
+    return _report(args, result, format_sim_table)
 
 
 def _cmd_bench_extraction(args: argparse.Namespace, progress: Progress) -> int:

@@ -170,9 +170,11 @@ def run_decisions_bench(
     seed: int = 0,
     relative: float = RELATIVE,
     out: Path | None = None,
+    profile: str | None = None,
     progress: ProgressSink = NULL_PROGRESS,
 ) -> dict[str, Any]:
-    """Record (unless ``log`` is given), replay twice, compare (module docstring)."""
+    """Record (unless ``log`` is given; under simulator profile ``profile``, default the
+    mission's own, else the commands' default), replay twice, compare (module docstring)."""
     with tempfile.TemporaryDirectory(prefix="minefish-decisions-") as tmp:
         work = out if out is not None else Path(tmp)
         if log is None:
@@ -180,6 +182,7 @@ def run_decisions_bench(
                 default_mission_path().parent / SHORT_MISSION if quick else default_mission_path()
             )
             loaded = cut_mission(load_mission(path), QUICK_DURATION_S if quick else None)
+            loaded = loaded.with_command_profile(profile)
             t0 = time.perf_counter()
             run_mission(loaded, work / "recorded", progress=progress)
             record_s = time.perf_counter() - t0

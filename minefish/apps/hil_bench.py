@@ -146,9 +146,15 @@ def in_process_figures(loaded: Any, out: Path, progress: ProgressSink) -> dict[s
 
 
 def run_hil_bench(
-    *, mission: Path | None = None, quick: bool = False, progress: ProgressSink = NULL_PROGRESS
+    *,
+    mission: Path | None = None,
+    quick: bool = False,
+    profile: str | None = None,
+    progress: ProgressSink = NULL_PROGRESS,
 ) -> dict[str, Any]:
-    loaded = _mission(mission, quick)
+    """The bridge's figures on ``mission`` (default short_loop) under simulator profile
+    ``profile`` (default: the mission's own, else the commands' default, realistic)."""
+    loaded = _mission(mission, quick).with_command_profile(profile)
     with tempfile.TemporaryDirectory(prefix="minefish-bench-hil-") as tmp:
         codec = codec_figures(loaded, 100 if quick else CODEC_STEPS)
         lockstep = lockstep_figures(loaded, Path(tmp) / "mavlink", progress)
@@ -158,6 +164,7 @@ def run_hil_bench(
     )
     return {
         "mission": loaded.mission.name,
+        "profile": loaded.simulator.profile,
         "quick": quick,
         "target_realtime_factor": TARGET_REALTIME,
         "meets_target": lockstep["realtime_factor"] >= TARGET_REALTIME,

@@ -58,6 +58,8 @@ def _add_fault_options(p: argparse.ArgumentParser) -> None:
 
 def add_hil_commands(sub: Any, bench_sub: Any) -> None:
     """Register ``hil sim``, ``hil run`` and ``bench hil`` on minefish's subparsers."""
+    from minefish.apps.cli import add_profile_option
+
     hil = sub.add_parser("hil", help="hardware in the loop: simulator and autonomy over MAVLink")
     hil_sub = hil.add_subparsers(dest="hil_cmd", metavar="ACTION", required=True)
 
@@ -82,6 +84,7 @@ def add_hil_commands(sub: Any, bench_sub: Any) -> None:
     sim.add_argument("--accept-timeout", type=_seconds, help="give up waiting for the autonomy")
     sim.add_argument("--stats", type=Path, help="write the session's figures here (JSON)")
     _add_fault_options(sim)
+    add_profile_option(sim)
     sim.set_defaults(func=_cmd_hil_sim)
 
     run = hil_sub.add_parser(
@@ -112,6 +115,7 @@ def add_hil_commands(sub: Any, bench_sub: Any) -> None:
     )
     run.add_argument("--realtime", action="store_true", help="with --spawn-sim: pace to the clock")
     _add_fault_options(run)
+    add_profile_option(run)
     run.set_defaults(func=_cmd_hil_run)
 
     bench = bench_sub.add_parser(
@@ -121,6 +125,7 @@ def add_hil_commands(sub: Any, bench_sub: Any) -> None:
     bench.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     bench.add_argument("--mission", type=Path, help="the mission to run (default short_loop)")
     bench.add_argument("--quick", action="store_true", help="one minute of sim time (a smoke test)")
+    add_profile_option(bench)
     bench.set_defaults(func=_cmd_bench_hil)
 
 
@@ -154,14 +159,20 @@ def _cmd_hil_sim(args: argparse.Namespace, progress: ProgressSink) -> int:
             raise LinkInputError("the mission has its simulator settings", field="--config")
         from minefish.apps.mission import load_mission
 
-        setup = setup_from_mission(load_mission(args.mission).with_seed(args.seed, world=True))
+        loaded = load_mission(args.mission).with_command_profile(args.profile)
+        setup = setup_from_mission(loaded.with_seed(args.seed, world=True))
     elif args.world is not None:
-        config = None
-        if args.config is not None:
-            from hil.simulator import SimulatorConfig
-            from minefish.core.yamlio import load_yaml_model
+        from hil.profiles import COMMAND_PROFILE
+        from hil.simulator import SimulatorConfig
+        from minefish.core.yamlio import load_yaml_model
 
-            config = load_yaml_model(args.config, SimulatorConfig)
+        given = None if args.profile is None else {"profile": args.profile}
+        if args.config is None:
+            config = SimulatorConfig.model_validate(given or {"profile": COMMAND_PROFILE})
+        else:  # the file's own profile stands unless --profile replaces it
+            config = load_yaml_model(
+                args.config, SimulatorConfig, given, defaults={"profile": COMMAND_PROFILE}
+            )
         setup = setup_from_world(args.world, args.seed, config)
     else:
         raise LinkInputError("give a world spec (WORLD.yaml) or --mission", field="world")
@@ -214,6 +225,7 @@ def _cmd_hil_run(args: argparse.Namespace, progress: ProgressSink) -> int:
     from minefish.apps.mission import default_mission_path, load_mission
 
     loaded = load_mission(args.mission if args.mission is not None else default_mission_path())
+    loaded = loaded.with_command_profile(args.profile)
     if args.seed is not None:
         loaded = loaded.with_seed(args.seed, world=True)
     if args.spawn_sim and args.sim is not None:
@@ -258,7 +270,9 @@ def _cmd_hil_run(args: argparse.Namespace, progress: ProgressSink) -> int:
 def _cmd_bench_hil(args: argparse.Namespace, progress: ProgressSink) -> int:
     from minefish.apps.hil_bench import format_hil_table, run_hil_bench
 
-    result = run_hil_bench(mission=args.mission, quick=args.quick, progress=progress)
+    result = run_hil_bench(
+        mission=args.mission, quick=args.quick, profile=args.profile, progress=progress
+    )
     print(format_hil_table(result))
     if args.json is not None:
         _write_json(args.json, result)

@@ -35,6 +35,7 @@ from typing import Any, Final
 from hil.errors import HilError
 from hil.log.records import FileOrderReader, scan_log
 from hil.log.replay_link import COMMAND_TOPIC, is_vehicle_message
+from hil.profiles import DEFAULT_PROFILE
 from minefish.apps.mission import LoadedMission, default_mission_path, load_mission
 from minefish.apps.replay import replay_log
 from minefish.apps.run import FLUSH_EVERY_NS, run_mission
@@ -52,8 +53,10 @@ from pathlib import Path
 from minefish.apps.mission import load_mission
 from minefish.apps.replay_bench import cut_mission
 from minefish.apps.run import run_mission
-mission, out, kill_ns, duration = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+mission, out, kill_ns, duration, profile = sys.argv[1:6]
+out, kill_ns = Path(out), int(kill_ns)
 loaded = cut_mission(load_mission(mission), float(duration) if duration else None)
+loaded = loaded.with_profile(profile)
 def pause(now, agent, tree):
     if now >= kill_ns:
         print(now, flush=True)
@@ -133,9 +136,11 @@ def _replay_partial(partial: Path, out: Path) -> dict[str, Any]:
     }
 
 
-def _kill_at(mission: Path, duration_s: float | None, out: Path, kill_ns: int) -> Path:
+def _kill_at(
+    mission: Path, duration_s: float | None, out: Path, kill_ns: int, profile: str = DEFAULT_PROFILE
+) -> Path:
     cmd = [sys.executable, "-c", _CHILD, str(mission), str(out), str(kill_ns)]
-    cmd.append("" if duration_s is None else repr(duration_s))
+    cmd += ["" if duration_s is None else repr(duration_s), profile]
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout is not None
@@ -148,8 +153,9 @@ def _kill_at(mission: Path, duration_s: float | None, out: Path, kill_ns: int) -
     return out / "log.mcap.partial"
 
 
-def _kill_cli(mission: Path, out: Path, kill_bytes: int) -> tuple[Path, float]:
+def _kill_cli(mission: Path, profile: str, out: Path, kill_bytes: int) -> tuple[Path, float]:
     cmd = [sys.executable, "-m", "minefish", "-q", "run", str(mission), "--out", str(out)]
+    cmd += ["--profile", profile]
     child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     partial = out / "log.mcap.partial"
     t0 = time.perf_counter()
@@ -171,22 +177,27 @@ def run_replay_bench(
     mission: Path | None = None,
     quick: bool = False,
     out: Path | None = None,
+    profile: str | None = None,
     progress: ProgressSink = NULL_PROGRESS,
 ) -> dict[str, Any]:
-    """The figures of the module docstring."""
+    """The figures of the module docstring, under simulator profile ``profile``
+    (default: the mission's own, else the commands' default, realistic)."""
     path = mission or (
         default_mission_path().with_name(SHORT_MISSION) if quick else default_mission_path()
     )
     duration = QUICK_DURATION_S if quick and mission is None else None
     if out is None:
         with tempfile.TemporaryDirectory(prefix="minefish-bench-replay-") as tmp:
-            return _bench(path, duration, Path(tmp), progress)
-    return _bench(path, duration, out, progress)
+            return _bench(path, duration, profile, Path(tmp), progress)
+    return _bench(path, duration, profile, out, progress)
 
 
-def _bench(path: Path, duration: float | None, out: Path, progress: ProgressSink) -> dict[str, Any]:
-    loaded = cut_mission(load_mission(path), duration)
+def _bench(
+    path: Path, duration: float | None, profile: str | None, out: Path, progress: ProgressSink
+) -> dict[str, Any]:
+    loaded = cut_mission(load_mission(path), duration).with_command_profile(profile)
     sim = loaded.simulator
+    profile = sim.profile
     step_ns = round(sim.substep_s * 1e9) * sim.substeps_per_step
 
     t0 = time.perf_counter()
@@ -204,7 +215,7 @@ def _bench(path: Path, duration: float | None, out: Path, progress: ProgressSink
 
     # halfway, and just before the next flush would have happened: the worst case
     kill_ns = round(sim_s * 0.5 * 10) * NS // 10 + FLUSH_EVERY_NS - step_ns
-    partial = _kill_at(path, duration, out / "killed", kill_ns)
+    partial = _kill_at(path, duration, out / "killed", kill_ns, profile)
     written, written_bytes = _written_before_pause(log, kill_ns, step_ns)
     back = _read_back(partial)
     last = back["last_readable_s"]
@@ -222,12 +233,13 @@ def _bench(path: Path, duration: float | None, out: Path, progress: ProgressSink
         killed["sim_time_lost_s"] is not None
         and killed["sim_time_lost_s"] <= FLUSH_EVERY_NS / NS + step_ns / NS
     )
-    cli_partial, waited = _kill_cli(path, out / "killed-cli", max(size * 2 // 5, 1 << 20))
+    cli_partial, waited = _kill_cli(path, profile, out / "killed-cli", max(size * 2 // 5, 1 << 20))
     cli = {"wall_s_before_kill": round(waited, 1), **_read_back(cli_partial)}
     cli["replay"] = _replay_partial(cli_partial, out / "killed-cli-replay")
 
     return {
         "mission": str(path),
+        "profile": profile,
         "duration_limit_s": duration,
         "log": {
             "sim_time_s": sim_s,

@@ -17,6 +17,8 @@ from minefish.core.progress import Progress
 
 def add_replay_commands(sub: Any, bench_sub: Any) -> None:
     """Add ``replay`` to ``sub`` and ``replay`` to ``bench_sub`` (argparse sub-parsers)."""
+    from minefish.apps.cli import add_profile_option
+
     replay = sub.add_parser(
         "replay",
         help="run the autonomy again over a mission log and compare the logs channel by channel",
@@ -91,6 +93,7 @@ def add_replay_commands(sub: Any, bench_sub: Any) -> None:
     bench.add_argument(
         "--out", type=Path, help="keep the logs here (default: a temporary directory)"
     )
+    add_profile_option(bench)
     bench.set_defaults(func=_cmd_bench_replay)
 
     decisions = bench_sub.add_parser(
@@ -118,6 +121,7 @@ def add_replay_commands(sub: Any, bench_sub: Any) -> None:
         "--relative", type=float, default=1e-12, help="the perturbation, relative (default 1e-12)"
     )
     decisions.add_argument("--out", type=Path, help="keep the logs here (default: temporary)")
+    add_profile_option(decisions)
     decisions.set_defaults(func=_cmd_bench_decisions)
 
 
@@ -145,7 +149,11 @@ def _cmd_bench_replay(args: argparse.Namespace, progress: Progress) -> int:
     from minefish.apps.replay_bench import format_bench, run_replay_bench
 
     result = run_replay_bench(
-        mission=args.mission, quick=args.quick, out=args.out, progress=progress
+        mission=args.mission,
+        quick=args.quick,
+        out=args.out,
+        profile=args.profile,
+        progress=progress,
     )
     progress.close()
     print(format_bench(result))
@@ -165,6 +173,7 @@ def _cmd_bench_decisions(args: argparse.Namespace, progress: Progress) -> int:
         seed=args.seed,
         relative=args.relative,
         out=args.out,
+        profile=args.profile,
         progress=progress,
     )
     progress.close()

@@ -86,8 +86,17 @@ def _other_worlds(quick: bool) -> dict[str, GridWorld]:
     return out
 
 
-def run_sim_bench(*, quick: bool = False, progress: ProgressSink = NULL_PROGRESS) -> dict[str, Any]:
+def run_sim_bench(
+    *, quick: bool = False, profile: str | None = None, progress: ProgressSink = NULL_PROGRESS
+) -> dict[str, Any]:
+    """The figures of the module docstring; the run under simulator profile ``profile``
+    (default: the commands' default, realistic)."""
     import numba
+
+    from hil.profiles import COMMAND_PROFILE
+    from hil.simulator import SimulatorConfig
+
+    config = SimulatorConfig(profile=profile or COMMAND_PROFILE)
 
     spec = MineSpec(
         name="bench-mine",
@@ -116,7 +125,9 @@ def run_sim_bench(*, quick: bool = False, progress: ProgressSink = NULL_PROGRESS
     try:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            summary = simulate(world, Path(tmp) / "bench.mcap", seed=1, max_sim_time_s=sim_seconds)
+            summary = simulate(
+                world, Path(tmp) / "bench.mcap", seed=1, config=config, max_sim_time_s=sim_seconds
+            )
             wall = time.perf_counter() - t0
             mcap_mb = (Path(tmp) / "bench.mcap").stat().st_size / 1e6
     finally:
@@ -133,6 +144,7 @@ def run_sim_bench(*, quick: bool = False, progress: ProgressSink = NULL_PROGRESS
             "grid_mb": world.grid.memory_bytes / 1e6,
             "resolution_m": world.grid.resolution_m,
         },
+        "profile": config.profile,
         "world_build_s": build_s,
         "rays_per_second": rps,
         "rays_per_second_single_core": rps_single,
