@@ -34,6 +34,7 @@ EXAMPLES = [
     "mine_two_levels",
     "mine_pcr",
     "cave_survey",
+    "cave_procedural",
 ]
 
 MINIMAL = """\
