@@ -363,17 +363,10 @@ def _cmd_simulate(args: argparse.Namespace, progress: Progress) -> int:
     if args.world is None:
         raise InvalidInputError("give a world spec (WORLD.yaml) or --scenario", field="world")
     from hil.run_sim import STUCK_AFTER_S, simulate
-    from hil.simulator import SimulatorConfig
     from hil.world.spec import load_world
-    from minefish.core.yamlio import load_yaml_model
+    from minefish.apps.mission import command_simulator_config
 
-    given = None if args.profile is None else {"profile": args.profile}
-    if args.config is None:
-        config = SimulatorConfig.model_validate(given or {"profile": COMMAND_PROFILE})
-    else:  # the file's own profile stands unless --profile replaces it
-        config = load_yaml_model(
-            args.config, SimulatorConfig, given, defaults={"profile": COMMAND_PROFILE}
-        )
+    config = command_simulator_config(args.config, args.profile)
     world = load_world(args.world, args.seed)
     route: str | list[str] = (
         "auto" if args.route == "auto" else [r.strip() for r in args.route.split(",") if r.strip()]

@@ -162,18 +162,11 @@ def _cmd_hil_sim(args: argparse.Namespace, progress: ProgressSink) -> int:
         loaded = load_mission(args.mission).with_command_profile(args.profile)
         setup = setup_from_mission(loaded.with_seed(args.seed, world=True))
     elif args.world is not None:
-        from hil.profiles import COMMAND_PROFILE
-        from hil.simulator import SimulatorConfig
-        from minefish.core.yamlio import load_yaml_model
+        from minefish.apps.mission import command_simulator_config
 
-        given = None if args.profile is None else {"profile": args.profile}
-        if args.config is None:
-            config = SimulatorConfig.model_validate(given or {"profile": COMMAND_PROFILE})
-        else:  # the file's own profile stands unless --profile replaces it
-            config = load_yaml_model(
-                args.config, SimulatorConfig, given, defaults={"profile": COMMAND_PROFILE}
-            )
-        setup = setup_from_world(args.world, args.seed, config)
+        setup = setup_from_world(
+            args.world, args.seed, command_simulator_config(args.config, args.profile)
+        )
     else:
         raise LinkInputError("give a world spec (WORLD.yaml) or --mission", field="world")
     address = parse_tcp_url(args.listen, field="--listen", allow_port_zero=True)

@@ -455,3 +455,17 @@ def mission_summary(loaded: LoadedMission) -> str:
 def check_mission(path: str | Path) -> str:
     """Validate a mission file (no world is built) and summarise it."""
     return mission_summary(load_mission(path))
+
+
+def command_simulator_config(path: Path | None, profile: str | None) -> SimulatorConfig:
+    """The simulator settings of a command given ``--config PATH`` (or none) and
+    ``--profile`` (or none): the file's own profile stands unless ``profile`` replaces
+    it, and where neither names one the commands' default
+    (:data:`~hil.profiles.COMMAND_PROFILE`) fills in."""
+    from hil.profiles import COMMAND_PROFILE
+    from minefish.core.yamlio import load_yaml_model
+
+    given = None if profile is None else {"profile": profile}
+    if path is None:
+        return SimulatorConfig.model_validate(given or {"profile": COMMAND_PROFILE})
+    return load_yaml_model(path, SimulatorConfig, given, defaults={"profile": COMMAND_PROFILE})
