@@ -198,3 +198,6 @@ class Docking:
             self.phase = "idle"
             self._settle_from = None
             self._sensing.hold_depth(None)
+        # a refused match placed in the estimate of an earlier docking confirms nothing
+        # for the next one: the estimate has moved since
+        self._unconfirmed = None

@@ -35,7 +35,6 @@ from typing import Any, Final
 from hil.errors import HilError
 from hil.log.records import FileOrderReader, scan_log
 from hil.log.replay_link import COMMAND_TOPIC, is_vehicle_message
-from hil.profiles import DEFAULT_PROFILE
 from minefish.apps.mission import LoadedMission, default_mission_path, load_mission
 from minefish.apps.replay import replay_log
 from minefish.apps.run import FLUSH_EVERY_NS, run_mission
@@ -56,7 +55,7 @@ from minefish.apps.run import run_mission
 mission, out, kill_ns, duration, profile = sys.argv[1:6]
 out, kill_ns = Path(out), int(kill_ns)
 loaded = cut_mission(load_mission(mission), float(duration) if duration else None)
-loaded = loaded.with_profile(profile)
+loaded = loaded.with_profile(profile or None)
 def pause(now, agent, tree):
     if now >= kill_ns:
         print(now, flush=True)
@@ -137,10 +136,12 @@ def _replay_partial(partial: Path, out: Path) -> dict[str, Any]:
 
 
 def _kill_at(
-    mission: Path, duration_s: float | None, out: Path, kill_ns: int, profile: str = DEFAULT_PROFILE
+    mission: Path, duration_s: float | None, out: Path, kill_ns: int, profile: str | None = None
 ) -> Path:
+    """Run ``mission`` in a child (under ``profile``; None: as the file says) and kill it
+    once it has paused at ``kill_ns``; returns its partial log."""
     cmd = [sys.executable, "-c", _CHILD, str(mission), str(out), str(kill_ns)]
-    cmd += ["" if duration_s is None else repr(duration_s), profile]
+    cmd += ["" if duration_s is None else repr(duration_s), profile or ""]
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout is not None
